@@ -1,0 +1,38 @@
+"""ament_python package aghf_planner: the AGHF planning core, CLI and ROS 2 node."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'aghf_planner'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(include=[PACKAGE, f'{PACKAGE}.*', 'msg_adapters', 'msg_adapters.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/launch', glob('launch/*.py')),
+    ],
+    python_requires='>=3.10',
+    install_requires=['numpy', 'scipy', 'sympy', 'PyYAML', 'matplotlib'],
+    extras_require={
+        'test': ['pytest', 'hypothesis', 'mcap', 'mcap-ros2-support', 'rosbags', 'ruff'],
+        'bench': ['casadi'],
+        'mcap': ['mcap', 'mcap-ros2-support'],
+    },
+    zip_safe=True,
+    maintainer='aghf_planner maintainers',
+    maintainer_email='aghf-planner@example.com',
+    description='AGHF motion planning for affine control systems with drift, as a ROS 2 service.',
+    license='BSD-3-Clause',
+    entry_points={
+        'console_scripts': [
+            'aghf-plan = aghf_planner.cli:main',
+            'aghf-planner-node = aghf_planner.node:main',
+            'aghf-plan-client = aghf_planner.client:main',
+            'aghf-replay = aghf_planner.replay:main',
+        ],
+    },
+)
