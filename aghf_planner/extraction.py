@@ -1,0 +1,102 @@
+"""Step S4: the control in true time, T, the energy, and the integrated path.
+
+On each interval of the flowed curve, ``w = F_bar^{-1}(x_t - h)`` at the midpoint gives the
+control part ``c`` (for free terminal time ``c = a u``). True time advances by ``dt a^2`` per
+interval (``tau~`` of the paper), the true control is ``c / a``, and the energy is
+``sum dt |c|^2 = int |u(r)|^2 dr``. The returned control trajectory holds the control at the
+nodes, linearly interpolated in between; the integrated path is the true dynamics driven by
+exactly that interpolant (RK4 with a few substeps per interval), from the curve's first point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .flow import Discretization
+
+
+@dataclass(frozen=True)
+class Extraction:
+    """The extracted plan in true time."""
+
+    time: np.ndarray
+    controls: np.ndarray
+    states: np.ndarray
+    terminal_time: float
+    energy: float
+
+
+def true_time(disc: Discretization, X: np.ndarray) -> np.ndarray:
+    """True time at the nodes of curve ``X``: the grid, or ``int a^2 dt`` for free T."""
+    model = disc.model
+    if not model.free_terminal_time:
+        return disc.grid - disc.grid[0]
+    a_mid = (X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2
+    return np.concatenate([[0.0], np.cumsum(disc.dt * a_mid**2)])
+
+
+def extract(disc: Discretization, X: np.ndarray, substeps: int = 2) -> Extraction:
+    """Controls at the nodes in true time, T, E and the integrated path for curve ``X``."""
+    model = disc.model
+    n = model.system.n
+    w = disc.residual(X)
+    c = w[:, model.control_slice]
+    if model.free_terminal_time:
+        u_mid = c / ((X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2)[:, None]
+    else:
+        u_mid = c
+    time = true_time(disc, X)
+    energy = float(np.sum(disc.dt * np.sum(c**2, axis=1)))
+    controls = _nodal(time, u_mid)
+    states = integrate_path(model.dynamics, X[0, :n], time, controls, substeps)
+    return Extraction(
+        time=time,
+        controls=controls,
+        states=states,
+        terminal_time=float(time[-1]),
+        energy=energy,
+    )
+
+
+def _nodal(time: np.ndarray, u_mid: np.ndarray) -> np.ndarray:
+    """Interval-midpoint values to node values: linear in time, extrapolated at the ends."""
+    t_mid = (time[:-1] + time[1:]) / 2
+    if len(t_mid) == 1:
+        return np.repeat(u_mid, 2, axis=0)
+    out = np.empty((len(time), u_mid.shape[1]))
+    for j in range(u_mid.shape[1]):
+        out[1:-1, j] = np.interp(time[1:-1], t_mid, u_mid[:, j])
+        out[0, j] = u_mid[0, j] + (time[0] - t_mid[0]) * (u_mid[1, j] - u_mid[0, j]) / (
+            t_mid[1] - t_mid[0]
+        )
+        out[-1, j] = u_mid[-1, j] + (time[-1] - t_mid[-1]) * (u_mid[-1, j] - u_mid[-2, j]) / (
+            t_mid[-1] - t_mid[-2]
+        )
+    return out
+
+
+def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndarray,
+                   substeps: int = 2) -> np.ndarray:
+    """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes."""
+    states = np.empty((len(time), len(x0)))
+    x = [float(v) for v in x0]
+    states[0] = x
+    n = len(x)
+    for k in range(len(time) - 1):
+        t0, t1 = time[k], time[k + 1]
+        u0, u1 = controls[k], controls[k + 1]
+        h = (t1 - t0) / substeps
+        for j in range(substeps):
+            a = j / substeps
+            ua = [float(v) for v in u0 + a * (u1 - u0)]
+            ub = [float(v) for v in u0 + (a + 0.5 / substeps) * (u1 - u0)]
+            uc = [float(v) for v in u0 + (a + 1.0 / substeps) * (u1 - u0)]
+            k1 = dynamics(x, ua)
+            k2 = dynamics([x[i] + 0.5 * h * k1[i] for i in range(n)], ub)
+            k3 = dynamics([x[i] + 0.5 * h * k2[i] for i in range(n)], ub)
+            k4 = dynamics([x[i] + h * k3[i] for i in range(n)], uc)
+            x = [x[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(n)]
+        states[k + 1] = x
+    return states

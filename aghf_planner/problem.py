@@ -1,0 +1,333 @@
+"""Planning problems: the dataclasses, their validation, the YAML problem file and examples.
+
+Every check names the offending field in a one-line :class:`ProblemError`, the line the CLI
+prints and the node sends back.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .errors import LimitExceededError, ProblemError
+from .flow import INTEGRATORS, FlowForm
+from .systems import System, get_system
+
+PROBLEM_KEYS = frozenset({
+    'system', 'start', 'goal', 'start_free', 'goal_free', 'free_terminal_time',
+    'terminal_time', 'initial_scale', 'solver', 'initial_curve', 'name',
+})
+MAX_FILE_BYTES = 1_000_000
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Numerical settings of one plan; every field has a documented default (README)."""
+
+    penalty: float = 1000.0
+    grid_points: int = 100
+    s_max: float = 1.0
+    form: str = FlowForm.PLAIN.value
+    integrator: str = 'BDF'
+    rtol: float = 1e-3
+    atol: float = 1e-5
+    settle_tol: float = 1.0
+    polish: bool = True
+    polish_tol: float = 1e-8
+    polish_max_iter: int = 50
+    endpoint_tolerance: float = 0.1
+    substeps: int = 2
+    snapshots: int = 50
+
+    def as_dict(self) -> dict[str, Any]:
+        """The settings as a plain mapping (for plan.json and the recording)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Resource limits a request must respect (the node sets them from its parameters)."""
+
+    max_grid_points: int = 5000
+    max_dimension: int = 64
+    max_s_max: float = 1e6
+    max_terminal_time: float = 1e6
+    max_penalty: float = 1e12
+
+
+@dataclass(frozen=True)
+class InitialCurve:
+    """A user's initial curve: K strictly increasing times and a K x n array of states."""
+
+    times: np.ndarray
+    states: np.ndarray
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One motion-planning problem: system, boundary values and masks, time, settings."""
+
+    system: System
+    start: tuple[float, ...]
+    goal: tuple[float, ...]
+    start_free: tuple[bool, ...]
+    goal_free: tuple[bool, ...]
+    free_terminal_time: bool
+    terminal_time: float
+    initial_scale: tuple[float, float] = (1.0, 1.0)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    initial_curve: InitialCurve | None = None
+    name: str = ''
+
+    def with_solver(self, **changes: Any) -> Problem:
+        """A copy with some solver settings changed (and validated)."""
+        return replace(self, solver=_solver({**self.solver.as_dict(), **changes}))
+
+    def describe(self) -> dict[str, Any]:
+        """The problem as a plain mapping, for plan.json and recordings."""
+        return {
+            'name': self.name,
+            'system': self.system.name,
+            'states': list(self.system.states),
+            'controls': list(self.system.controls),
+            'start': list(self.start),
+            'goal': list(self.goal),
+            'start_free': list(self.start_free),
+            'goal_free': list(self.goal_free),
+            'free_terminal_time': self.free_terminal_time,
+            'terminal_time': self.terminal_time,
+            'initial_scale': list(self.initial_scale),
+            'solver': self.solver.as_dict(),
+        }
+
+
+EXAMPLES: dict[str, dict[str, Any]] = {
+    # The paper's case study (section 5) with one change: the guess T_g. The paper's T_g = 10
+    # flows, with this discretisation, to another local optimum (a wider loop, lower E, larger
+    # T; see the README); T_g = 2 reaches the paper's T = 1.4072, E = 21.10.
+    'parallel_parking': {
+        'name': 'parallel_parking',
+        'system': 'unicycle',
+        'start': [0.0, 0.0, 0.0],
+        'goal': [0.0, 1.0, 0.0],
+        'free_terminal_time': True,
+        'terminal_time': 2.0,
+        'initial_scale': [1.0, 1.0],
+        'solver': {'penalty': 1000.0, 'grid_points': 100, 's_max': 1.0},
+    },
+    'double_integrator_free_velocity': {
+        'name': 'double_integrator_free_velocity',
+        'system': 'double_integrator',
+        'start': [0.0, 0.0],
+        'goal': [1.0, 0.0],
+        'goal_free': [False, True],
+        'free_terminal_time': False,
+        'terminal_time': 1.0,
+    },
+}
+
+
+def _finite(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProblemError(f'{where}: expected a number, got {type(value).__name__}')
+    out = float(value)
+    if not math.isfinite(out):
+        raise ProblemError(f'{where}: expected a finite number, got {value!r}')
+    return out
+
+
+def _vector(value: Any, length: int, where: str) -> tuple[float, ...]:
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (Sequence, np.ndarray)):
+        raise ProblemError(f'{where}: expected a list of {length} numbers')
+    if len(value) != length:
+        raise ProblemError(f'{where}: expected {length} numbers, got {len(value)}')
+    return tuple(_finite(v, f'{where}[{i}]') for i, v in enumerate(value))
+
+
+def _mask(value: Any, length: int, where: str) -> tuple[bool, ...]:
+    if value is None or (isinstance(value, (Sequence, np.ndarray)) and len(value) == 0):
+        return (False,) * length
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (Sequence, np.ndarray)):
+        raise ProblemError(f'{where}: expected a list of {length} true/false values')
+    if len(value) != length:
+        raise ProblemError(f'{where}: expected {length} true/false values, got {len(value)}')
+    out = []
+    for i, v in enumerate(value):
+        if not isinstance(v, (bool, np.bool_)):
+            raise ProblemError(f'{where}[{i}]: expected true or false, got {v!r}')
+        out.append(bool(v))
+    return tuple(out)
+
+
+def _positive(value: Any, where: str, upper: float = math.inf) -> float:
+    out = _finite(value, where)
+    if out <= 0:
+        raise ProblemError(f'{where}: must be positive, got {out:g}')
+    if out > upper:
+        raise LimitExceededError(f'{where}: {out:g} is over the limit {upper:g}')
+    return out
+
+
+def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
+    if value is None:
+        value = {}
+    if not isinstance(value, Mapping):
+        raise ProblemError('solver: expected a mapping of settings')
+    defaults = SolverSettings()
+    known = set(defaults.as_dict())
+    unknown = set(map(str, value)) - known
+    if unknown:
+        raise ProblemError(
+            f'solver: unknown setting(s) {", ".join(sorted(unknown))}; '
+            f'allowed: {", ".join(sorted(known))}'
+        )
+    out: dict[str, Any] = {}
+    for key, val in value.items():
+        where = f'solver.{key}'
+        default = getattr(defaults, key)
+        if isinstance(default, bool):
+            if not isinstance(val, bool):
+                raise ProblemError(f'{where}: expected true or false')
+            out[key] = val
+        elif isinstance(default, int):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)):
+                if not (isinstance(val, float) and val.is_integer()):
+                    raise ProblemError(f'{where}: expected a whole number, got {val!r}')
+            out[key] = int(val)
+            if out[key] < (0 if key == 'snapshots' else 1):
+                raise ProblemError(f'{where}: must be positive, got {out[key]}')
+        elif isinstance(default, float):
+            out[key] = _positive(val, where)
+        else:
+            out[key] = val
+    settings = replace(defaults, **out)
+    if settings.form not in {f.value for f in FlowForm}:
+        raise ProblemError(
+            f"solver.form: {settings.form!r} is not one of {', '.join(f.value for f in FlowForm)}"
+        )
+    if settings.integrator not in INTEGRATORS:
+        raise ProblemError(
+            f'solver.integrator: {settings.integrator!r} is not one of {", ".join(INTEGRATORS)}'
+        )
+    if settings.grid_points < 3:
+        raise ProblemError(f'solver.grid_points: at least 3, got {settings.grid_points}')
+    if settings.grid_points > limits.max_grid_points:
+        raise LimitExceededError(
+            f'solver.grid_points: {settings.grid_points} is over the limit '
+            f'{limits.max_grid_points}'
+        )
+    if settings.s_max > limits.max_s_max:
+        raise LimitExceededError(f'solver.s_max: {settings.s_max:g} is over the limit '
+                                 f'{limits.max_s_max:g}')
+    if settings.penalty > limits.max_penalty:
+        raise LimitExceededError(f'solver.penalty: {settings.penalty:g} is over the limit '
+                                 f'{limits.max_penalty:g}')
+    return settings
+
+
+def _initial_curve(value: Any, n: int) -> InitialCurve | None:
+    if value is None:
+        return None
+    if not isinstance(value, Mapping) or set(value) != {'times', 'states'}:
+        raise ProblemError('initial_curve: expected a mapping with exactly times and states')
+    times = value['times']
+    if not isinstance(times, (Sequence, np.ndarray)) or isinstance(times, (str, bytes)):
+        raise ProblemError('initial_curve.times: expected a list of numbers')
+    if len(times) < 2:
+        raise ProblemError('initial_curve.times: expected at least 2 times')
+    t = np.array([_finite(v, f'initial_curve.times[{i}]') for i, v in enumerate(times)])
+    if np.any(np.diff(t) <= 0):
+        raise ProblemError('initial_curve.times: must be strictly increasing')
+    states = value['states']
+    if not isinstance(states, (Sequence, np.ndarray)) or len(states) != len(t):
+        raise ProblemError(f'initial_curve.states: expected {len(t)} rows, one per time')
+    x = np.array([_vector(row, n, f'initial_curve.states[{i}]') for i, row in enumerate(states)])
+    return InitialCurve(t, x)
+
+
+def problem_from_mapping(data: Any, limits: Limits = Limits()) -> Problem:
+    """Validate a problem mapping (as in the YAML file) into a :class:`Problem`."""
+    if not isinstance(data, Mapping):
+        raise ProblemError('problem: expected a mapping with system, start, goal, ...')
+    unknown = set(map(str, data)) - PROBLEM_KEYS
+    if unknown:
+        raise ProblemError(
+            f'problem: unknown key(s) {", ".join(sorted(unknown))}; '
+            f'allowed: {", ".join(sorted(PROBLEM_KEYS))}'
+        )
+    for key in ('system', 'start', 'goal', 'terminal_time'):
+        if key not in data:
+            raise ProblemError(f'problem: missing key {key!r}')
+    system = get_system(data['system'])
+    if system.n > limits.max_dimension:
+        raise LimitExceededError(
+            f'system.states: {system.n} states is over the limit {limits.max_dimension}'
+        )
+    n = system.n
+    ftt = data.get('free_terminal_time', False)
+    if not isinstance(ftt, bool):
+        raise ProblemError('free_terminal_time: expected true or false')
+    scale = data.get('initial_scale')
+    if scale is None or (isinstance(scale, (Sequence, np.ndarray)) and len(scale) == 0):
+        scale = (1.0, 1.0)
+    scale = _vector(scale, 2, 'initial_scale')
+    if any(a == 0 for a in scale):
+        raise ProblemError('initial_scale: a_g must be non-zero (d tau/dt = a^2 must not vanish)')
+    name = data.get('name', '')
+    if not isinstance(name, str):
+        raise ProblemError('name: expected a string')
+    return Problem(
+        system=system,
+        start=_vector(data['start'], n, 'start'),
+        goal=_vector(data['goal'], n, 'goal'),
+        start_free=_mask(data.get('start_free'), n, 'start_free'),
+        goal_free=_mask(data.get('goal_free'), n, 'goal_free'),
+        free_terminal_time=ftt,
+        terminal_time=_positive(data['terminal_time'], 'terminal_time',
+                                limits.max_terminal_time),
+        initial_scale=scale,
+        solver=_solver(data.get('solver'), limits),
+        initial_curve=_initial_curve(data.get('initial_curve'), n),
+        name=name,
+    )
+
+
+def load_problem(source: str | os.PathLike | Mapping[str, Any], limits: Limits = Limits()
+                 ) -> Problem:
+    """A :class:`Problem` from a YAML file path, YAML text, an example name or a mapping.
+
+    Raises :class:`ProblemError` (only) with a one-line message naming the problem.
+    """
+    if isinstance(source, Mapping):
+        return problem_from_mapping(source, limits)
+    if isinstance(source, str) and source in EXAMPLES:
+        return problem_from_mapping(EXAMPLES[source], limits)
+    path = Path(source)
+    try:
+        if path.stat().st_size > MAX_FILE_BYTES:
+            raise ProblemError(f'{path}: the file is over {MAX_FILE_BYTES} bytes')
+        text = path.read_text(encoding='utf-8')
+    except OSError as exc:
+        raise ProblemError(f'{path}: cannot read the problem file ({exc.strerror})') from None
+    except UnicodeDecodeError:
+        raise ProblemError(f'{path}: the problem file is not UTF-8 text') from None
+    return problem_from_mapping(parse_yaml(text, str(path)), limits)
+
+
+def parse_yaml(text: str, where: str = 'problem') -> Any:
+    """Parse YAML text safely (``yaml.safe_load``: plain data only, no Python objects)."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        raise ProblemError(f'{where}: invalid YAML{at}') from None
+    except RecursionError:
+        raise ProblemError(f'{where}: the YAML is nested too deeply') from None

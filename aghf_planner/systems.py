@@ -1,0 +1,293 @@
+"""Affine control systems ``xdot = h(x) + F(x) u``: definitions, built-ins and the complement F_c.
+
+A :class:`System` holds sympy expressions parsed from text by the whitelist parser of
+:mod:`aghf_planner.expressions`; built-in systems are written as the same mappings a user writes
+in YAML, so every system goes through one code path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import sympy
+
+from .errors import SystemDefinitionError, UnknownSystemError
+from .expressions import check_names, parse_expression
+
+SYSTEM_KEYS = frozenset(
+    {'name', 'states', 'controls', 'parameters', 'drift', 'inputs', 'complement', 'pose'}
+)
+POSE_KEYS = ('x', 'y', 'z', 'yaw')
+MAX_DIMENSION = 64
+
+
+@dataclass(frozen=True)
+class System:
+    """An affine control system with named states and controls, as sympy expressions."""
+
+    name: str
+    states: tuple[str, ...]
+    controls: tuple[str, ...]
+    drift: tuple[sympy.Expr, ...]
+    inputs: tuple[tuple[sympy.Expr, ...], ...]
+    complement: tuple[tuple[sympy.Expr, ...], ...] | None = None
+    pose: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        """Control dimension."""
+        return len(self.controls)
+
+    @property
+    def symbols(self) -> tuple[sympy.Symbol, ...]:
+        """The state symbols, in order."""
+        return tuple(sympy.Symbol(s, real=True) for s in self.states)
+
+    def pose_map(self) -> dict[str, str]:
+        """Which state stands for x, y, z and yaw (by name unless the definition says)."""
+        if self.pose:
+            return dict(self.pose)
+        guess = {'x': 'x', 'y': 'y', 'z': 'z', 'yaw': 'theta'}
+        found = {k: v for k, v in guess.items() if v in self.states}
+        if 'yaw' not in found and 'yaw' in self.states:
+            found['yaw'] = 'yaw'
+        if 'x' not in found and 'p' in self.states:
+            found['x'] = 'p'
+        return found
+
+
+BUILTIN_SYSTEMS: dict[str, dict[str, Any]] = {
+    'unicycle': {
+        'states': ['x', 'y', 'theta'],
+        'controls': ['u'],
+        'drift': ['cos(theta)', 'sin(theta)', 0],
+        'inputs': [[0], [0], [1]],
+    },
+    'dynamic_unicycle': {
+        'states': ['x', 'y', 'theta', 'v', 'omega'],
+        'controls': ['accel', 'alpha'],
+        'drift': ['v*cos(theta)', 'v*sin(theta)', 'omega', 0, 0],
+        'inputs': [[0, 0], [0, 0], [0, 0], [1, 0], [0, 1]],
+    },
+    'double_integrator': {
+        'states': ['p', 'v'],
+        'controls': ['a'],
+        'drift': ['v', 0],
+        'inputs': [[0], [1]],
+    },
+    'kinematic_car': {
+        'states': ['x', 'y', 'theta', 'phi'],
+        'controls': ['phi_rate'],
+        'parameters': {'wheelbase': 1.0},
+        'drift': ['cos(theta)', 'sin(theta)', 'tan(phi)/wheelbase', 0],
+        'inputs': [[0], [0], [0], [1]],
+    },
+}
+
+
+def integrator_chain(n: int) -> dict[str, Any]:
+    """The definition of an n-fold integrator chain (n >= 2, one control): a scaling test case."""
+    states = [f'q{i}' for i in range(n)]
+    return {
+        'name': f'integrator_chain_{n}',
+        'states': states,
+        'controls': ['u'],
+        'drift': states[1:] + [0],
+        'inputs': [[0]] * (n - 1) + [[1]],
+    }
+
+
+def _names(value: Any, key: str, where: str) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, Sequence) or not value:
+        raise SystemDefinitionError(f'{where}.{key}: expected a non-empty list of names')
+    if not all(isinstance(v, str) for v in value):
+        raise SystemDefinitionError(f'{where}.{key}: every entry must be a string name')
+    return tuple(value)
+
+
+def _matrix(value: Any, rows: int, cols: int, key: str, where: str) -> list[list[Any]]:
+    """Check an n x k nested list; a flat list of n entries is accepted when k is 1."""
+    if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != rows:
+        raise SystemDefinitionError(f'{where}.{key}: expected {rows} rows of {cols} expressions')
+    out = []
+    for i, row in enumerate(value):
+        if cols == 1 and (isinstance(row, (str, int, float)) and not isinstance(row, bool)):
+            row = [row]
+        if isinstance(row, str) or not isinstance(row, Sequence) or len(row) != cols:
+            raise SystemDefinitionError(
+                f'{where}.{key}[{i}]: expected a row of {cols} expressions'
+            )
+        out.append(list(row))
+    return out
+
+
+def system_from_mapping(definition: Mapping[str, Any], where: str = 'system') -> System:
+    """Build a :class:`System` from a YAML-style mapping, parsing expressions safely."""
+    if not isinstance(definition, Mapping):
+        raise SystemDefinitionError(f'{where}: expected a mapping or a built-in name')
+    unknown = set(definition) - SYSTEM_KEYS
+    if unknown:
+        raise SystemDefinitionError(
+            f'{where}: unknown key(s) {", ".join(sorted(map(str, unknown)))}; '
+            f'allowed: {", ".join(sorted(SYSTEM_KEYS))}'
+        )
+    base = dict(definition)
+    name = base.get('name', 'custom')
+    if not isinstance(name, str):
+        raise SystemDefinitionError(f'{where}.name: expected a string')
+    if set(base) <= {'name', 'parameters'}:
+        if name not in BUILTIN_SYSTEMS:
+            raise UnknownSystemError(_unknown_message(name))
+        overrides = base.get('parameters') or {}
+        base = dict(BUILTIN_SYSTEMS[name], name=name)
+        base['parameters'] = _parameters(
+            {**base.get('parameters', {}), **_check_mapping(overrides, f'{where}.parameters')},
+            where,
+            allowed=set(BUILTIN_SYSTEMS[name].get('parameters', {})),
+        )
+    for key in ('states', 'controls', 'drift', 'inputs'):
+        if key not in base:
+            raise SystemDefinitionError(f'{where}: missing key {key!r}')
+    states = _names(base['states'], 'states', where)
+    controls = _names(base['controls'], 'controls', where)
+    n, m = len(states), len(controls)
+    if n > MAX_DIMENSION:
+        raise SystemDefinitionError(f'{where}.states: {n} states, more than {MAX_DIMENSION}')
+    if m >= n:
+        raise SystemDefinitionError(
+            f'{where}.controls: {m} controls for {n} states; the AGHF needs m < n'
+        )
+    parameters = _parameters(base.get('parameters') or {}, where)
+    check_names([*states, *controls, *parameters], where)
+    symbols = {s: sympy.Symbol(s, real=True) for s in states}
+
+    def parse(text: Any, label: str) -> sympy.Expr:
+        return parse_expression(text, symbols, parameters=parameters, where=f'{where}.{label}')
+
+    drift_list = base['drift']
+    if isinstance(drift_list, str) or not isinstance(drift_list, Sequence) or len(
+        drift_list
+    ) != n:
+        raise SystemDefinitionError(f'{where}.drift: expected {n} expressions, one per state')
+    drift = tuple(parse(e, f'drift[{i}]') for i, e in enumerate(drift_list))
+    inputs = tuple(
+        tuple(parse(e, f'inputs[{i}][{j}]') for j, e in enumerate(row))
+        for i, row in enumerate(_matrix(base['inputs'], n, m, 'inputs', where))
+    )
+    complement = None
+    if base.get('complement') is not None:
+        complement = tuple(
+            tuple(parse(e, f'complement[{i}][{j}]') for j, e in enumerate(row))
+            for i, row in enumerate(
+                _matrix(base['complement'], n, n - m, 'complement', where)
+            )
+        )
+    pose = _pose(base.get('pose'), states, where)
+    return System(name, states, controls, drift, inputs, complement, pose)
+
+
+def _check_mapping(value: Any, where: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise SystemDefinitionError(f'{where}: expected a mapping of names to numbers')
+    return value
+
+
+def _parameters(value: Any, where: str, allowed: set[str] | None = None) -> dict[str, float]:
+    out = {}
+    for key, val in _check_mapping(value, f'{where}.parameters').items():
+        if allowed is not None and key not in allowed:
+            raise SystemDefinitionError(
+                f'{where}.parameters: unknown parameter {key!r}; '
+                f'allowed: {", ".join(sorted(allowed)) or "none"}'
+            )
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
+            raise SystemDefinitionError(f'{where}.parameters.{key}: expected a finite number')
+        out[str(key)] = float(val)
+    return out
+
+
+def _pose(value: Any, states: tuple[str, ...], where: str) -> tuple[tuple[str, str], ...]:
+    if value is None:
+        return ()
+    value = _check_mapping(value, f'{where}.pose')
+    for key, state in value.items():
+        if key not in POSE_KEYS:
+            raise SystemDefinitionError(
+                f'{where}.pose: unknown key {key!r}; allowed: {", ".join(POSE_KEYS)}'
+            )
+        if state not in states:
+            raise SystemDefinitionError(f'{where}.pose.{key}: {state!r} is not a state')
+    return tuple((str(k), str(v)) for k, v in value.items())
+
+
+def _unknown_message(name: Any) -> str:
+    return (
+        f'system: unknown system {name!r}; built in: {", ".join(sorted(BUILTIN_SYSTEMS))} '
+        '(or give a mapping with states, controls, drift and inputs)'
+    )
+
+
+def get_system(spec: str | Mapping[str, Any]) -> System:
+    """A built-in system by name, or a user's system from its mapping."""
+    if isinstance(spec, str):
+        if spec not in BUILTIN_SYSTEMS:
+            raise UnknownSystemError(_unknown_message(spec))
+        return system_from_mapping(dict(BUILTIN_SYSTEMS[spec], name=spec))
+    if isinstance(spec, Mapping):
+        return system_from_mapping(spec)
+    raise UnknownSystemError(_unknown_message(spec))
+
+
+def complement_columns(system: System, x0: np.ndarray) -> tuple[int, ...]:
+    """Which unit vectors e_i, projected off span F(x0), make the best complement (step S1).
+
+    Chosen by QR with column pivoting of the projector at ``x0``; empty when the definition
+    gives its own complement.
+    """
+    if system.complement is not None:
+        return ()
+    from scipy.linalg import qr
+
+    n, m = system.n, system.m
+    F = sympy.Matrix(system.inputs)
+    subs = dict(zip(system.symbols, (float(v) for v in x0)))
+    try:
+        F0 = np.array(F.subs(subs).evalf(), dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SystemDefinitionError(f'system.inputs: F(x) is not finite at the start: {exc}')
+    if not np.all(np.isfinite(F0)) or np.linalg.matrix_rank(F0) < m:
+        raise SystemDefinitionError(
+            'system.inputs: F(x) is not of full column rank at the start state; '
+            'each control must move the state in a direction of its own'
+        )
+    P0 = np.eye(n) - F0 @ np.linalg.pinv(F0)
+    _, _, piv = qr(P0, pivoting=True)
+    return tuple(sorted(int(i) for i in piv[: n - m]))
+
+
+def complement_matrix(system: System, columns: tuple[int, ...]) -> sympy.Matrix:
+    """F_c (n x (n-m)): the user's, or the chosen unit vectors projected off span F(x).
+
+    The projections are orthogonalised by Gram-Schmidt without normalisation, so the entries
+    stay rational in x and bounded by one.
+    """
+    if system.complement is not None:
+        return sympy.Matrix(system.complement)
+    n = system.n
+    F = sympy.Matrix(system.inputs)
+    P = sympy.eye(n) - F * (F.T * F).inv() * F.T
+    cols: list[sympy.Matrix] = []
+    for i in columns:
+        c = P[:, i]
+        for q in cols:
+            c = c - q * ((q.T * c)[0] / (q.T * q)[0])
+        cols.append(c.applyfunc(sympy.cancel))
+    return sympy.Matrix.hstack(*cols)
