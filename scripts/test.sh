@@ -12,8 +12,13 @@ source "$ROOT/scripts/env.sh"
 cd "$ROOT"
 
 # Lint is advisory for now: ruff's findings are printed but do not fail the run.
-echo '[test] ruff check aghf_planner msg_adapters test bench'
-if ! ruff check aghf_planner msg_adapters test bench; then
+# (Folders that git does not have yet, being empty, are left out.)
+lint=()
+for d in aghf_planner msg_adapters test bench; do
+  if [ -d "$d" ]; then lint+=("$d"); fi
+done
+echo "[test] ruff check ${lint[*]}"
+if ! ruff check "${lint[@]}"; then
   echo '[test] ruff reported findings (advisory: not failing the run)'
 fi
 
