@@ -14,13 +14,14 @@ from .errors import (
     UnsafeExpressionError,
 )
 from .planner import PlanResult, PlanStatus, Snapshot, plan
-from .problem import EXAMPLES, Limits, Problem, SolverSettings, load_problem
+from .problem import EXAMPLES, Limits, Problem, load_problem
+from .settings import FlowForm, SolverSettings
 from .systems import BUILTIN_SYSTEMS, System, get_system
 
 __all__ = [
     'AghfError', 'LimitExceededError', 'ProblemError', 'SystemDefinitionError',
     'UnknownSystemError', 'UnsafeExpressionError', 'PlanResult', 'PlanStatus', 'Snapshot',
     'plan', 'EXAMPLES', 'Limits', 'Problem', 'SolverSettings', 'load_problem',
-    'BUILTIN_SYSTEMS', 'System', 'get_system',
+    'BUILTIN_SYSTEMS', 'System', 'get_system', 'FlowForm',
 ]
 __version__ = '0.1.0'

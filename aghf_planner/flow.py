@@ -21,21 +21,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import BDF, Radau
-from scipy.sparse.linalg import splu
+from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 from .model import FlowModel
+from .settings import FlowForm, SolverSettings
 
 SnapshotCallback = Callable[[float, float, np.ndarray], None]
 CancelCheck = Callable[[], bool]
 
-INTEGRATORS = {'BDF': BDF, 'Radau': Radau}
-
-
-class FlowForm(str, enum.Enum):
-    """Which right-hand side the flow evolves; both have the same steady states."""
-
-    PLAIN = 'plain'
-    PRECONDITIONED = 'preconditioned'
+INTEGRATORS = {'BDF': BDF, 'Radau': Radau}  # the names of settings.INTEGRATOR_NAMES
 
 
 class FlowStatus(enum.IntEnum):
@@ -47,23 +41,6 @@ class FlowStatus(enum.IntEnum):
     TIMEOUT = 3
     DIVERGED = -3
     SINGULAR = -2
-
-
-@dataclass(frozen=True)
-class FlowOptions:
-    """Settings of the flow (S3) and of the Newton polish; defaults documented in the README."""
-
-    penalty: float = 1000.0
-    s_max: float = 1.0
-    form: FlowForm = FlowForm.PLAIN
-    integrator: str = 'BDF'
-    rtol: float = 1e-4
-    atol: float = 1e-6
-    settle_tol: float = 1.0
-    polish: bool = True
-    polish_tol: float = 1e-8
-    polish_max_iter: int = 50
-    snapshot_s: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -109,8 +86,8 @@ class Discretization:
         mass[:-1] += self.dt / 2
         mass[1:] += self.dt / 2
         self.mass = mass
-        self._inv_mass = np.repeat(1.0 / mass, self.n)
         self._pattern = self._block_pattern()
+        self._banded_index = self._banded_pattern()
 
     def _block_pattern(self) -> tuple[np.ndarray, np.ndarray]:
         """Row and column indices of the block-tridiagonal Hessian, in assembly order."""
@@ -123,6 +100,16 @@ class Discretization:
             rows.append((base_r + ii).ravel())
             cols.append((base_c + jj).ravel())
         return np.concatenate(rows), np.concatenate(cols)
+
+    def _banded_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows, columns and free-free mask of node blocks, then upper, then lower blocks."""
+        n, N = self.n, self.N
+        ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
+        node = np.arange(N)[:, None, None] * n
+        below = np.arange(N - 1)[:, None, None] * n
+        rows = np.concatenate([(node + ii).ravel(), (below + ii).ravel(), (below + n + ii).ravel()])
+        cols = np.concatenate([(node + jj).ravel(), (below + n + jj).ravel(), (below + jj).ravel()])
+        return rows, cols, self.free[rows] & self.free[cols]
 
     def midpoints(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Midpoint states and slopes of every interval: the Lagrangian's arguments."""
@@ -139,13 +126,17 @@ class Discretization:
         return float(np.sum(self.dt * (w**2 @ self.d)))
 
     def gradient(self, X: np.ndarray, with_hessian: bool = False):
-        """``grad A_h`` as an (N, n) array, and optionally the sparse Hessian."""
+        """``grad A_h`` as an (N, n) array; with the Hessian's blocks when asked.
+
+        The blocks, shape (2, 2, N-1, n, n), are ``d^2 A_h / dx_{k+a} dx_{k+b}`` for each
+        interval k: the Hessian is block tridiagonal.
+        """
         xb, v = self.midpoints(X)
         cols = (*xb.T, *v.T)
         w = self.model.residual(*cols)
         J = self.model.residual_jacobian(*cols)
         dw = w * self.d
-        gL = 2 * np.einsum('ki,kij->kj', dw, J)
+        gL = 2 * np.matmul(dw[:, None, :], J)[:, 0, :]
         n = self.n
         gx, gv = gL[:, :n], gL[:, n:]
         half = 0.5 * self.dt[:, None] * gx
@@ -155,135 +146,178 @@ class Discretization:
         if not with_hessian:
             return g
         S = self.model.residual_hessian(*cols)
-        HL = 2 * (np.einsum('kia,ki,kib->kab', J, self.d[None, :] + 0 * w, J)
+        HL = 2 * (np.matmul(J.transpose(0, 2, 1) * self.d, J)
                   + np.einsum('ki,kiab->kab', dw, S))
         Hxx, Hxv = HL[:, :n, :n], HL[:, :n, n:]
         Hvx, Hvv = HL[:, n:, :n], HL[:, n:, n:]
         dt = self.dt[:, None, None]
-        blocks = []
-        for sa, sb in ((-1, -1), (-1, 1), (1, -1), (1, 1)):
-            blk = dt * 0.25 * Hxx + 0.5 * (sb * Hxv + sa * Hvx) + (sa * sb / dt) * Hvv
-            blocks.append(blk.ravel())
-        size = self.N * n
-        H = sp.csc_matrix(
-            (np.concatenate(blocks), self._pattern), shape=(size, size)
-        )
-        return g, H
+        sym = 0.25 * dt * Hxx
+        cross = 0.5 * (Hxv + Hvx)
+        anti = 0.5 * (Hxv - Hvx)
+        vv = Hvv / dt
+        blocks = np.empty((2, 2, self.N - 1, n, n))
+        blocks[0, 0] = sym - cross + vv
+        blocks[1, 1] = sym + cross + vv
+        blocks[0, 1] = sym + anti - vv
+        blocks[1, 0] = sym - anti - vv
+        return g, blocks
 
-    def rhs_matrix(self, X: np.ndarray, form: FlowForm) -> sp.spmatrix | None:
-        """The preconditioner P M^{-1} as a sparse block-diagonal matrix (None for plain)."""
+    def row_scaling(self, X: np.ndarray, form: FlowForm) -> np.ndarray:
+        """The flow's ``P M^{-1}`` per node, (N, n, n), with the rows of held entries zeroed.
+
+        ``X_s = -P M^{-1} grad A_h``: P is the identity for the plain form and ``G(x)^{-1}``
+        for the preconditioned one (restricted to the free components at a boundary node).
+        """
+        free = ~self.fixed
         if form is FlowForm.PLAIN:
-            return None
+            R = np.zeros((self.N, self.n, self.n))
+            idx = np.arange(self.n)
+            R[:, idx, idx] = free / self.mass[:, None]
+            return R
         Fb = self.model.fbar(*X.T)
-        Ginv = np.einsum('kij,j,klj->kil', Fb, 1.0 / self.d, Fb)
+        R = np.matmul(Fb / self.d, Fb.transpose(0, 2, 1))
         for k in (0, self.N - 1):
-            free = ~self.fixed[k]
-            if free.all() or not free.any():
+            f = free[k]
+            if f.all():
                 continue
-            G = np.linalg.inv(Ginv[k])
             sub = np.zeros((self.n, self.n))
-            sub[np.ix_(free, free)] = np.linalg.inv(G[np.ix_(free, free)])
-            Ginv[k] = sub
-        Ginv /= self.mass[:, None, None]
-        return sp.block_diag(list(Ginv), format='csc')
+            if f.any():
+                G = np.linalg.inv(R[k])
+                sub[np.ix_(f, f)] = np.linalg.inv(G[np.ix_(f, f)])
+            R[k] = sub
+        return R / self.mass[:, None, None]
+
+    def sparse(self, blocks: np.ndarray, R: np.ndarray | None = None) -> sp.csc_matrix:
+        """The block-tridiagonal matrix ``R H`` as CSC (R block diagonal, per node)."""
+        if R is not None:
+            blocks = np.stack([
+                np.matmul(R[:-1], blocks[0]), np.matmul(R[1:], blocks[1])
+            ])
+        data = np.concatenate([blocks[a, b].ravel() for a, b in ((0, 0), (0, 1), (1, 0), (1, 1))])
+        size = self.N * self.n
+        return sp.csc_matrix((data, self._pattern), shape=(size, size))
+
+    def banded(self, blocks: np.ndarray, shift: np.ndarray) -> np.ndarray:
+        """``H + diag(shift)`` restricted to the free entries, in LAPACK banded storage.
+
+        Rows and columns of held entries become identity rows, so the solution keeps them.
+        """
+        n, N, bw = self.n, self.N, self.bandwidth
+        diag = np.zeros((N, n, n))
+        diag[:-1] += blocks[0, 0]
+        diag[1:] += blocks[1, 1]
+        values = np.concatenate([diag.ravel(), blocks[0, 1].ravel(), blocks[1, 0].ravel()])
+        rows, cols, keep = self._banded_index
+        ab = np.zeros((3 * bw + 1, N * n))
+        ab[2 * bw + rows - cols, cols] = np.where(keep, values, 0.0)
+        ab[2 * bw] += np.where(self.free, shift, 1.0)
+        return ab
+
+    def quadratic(self, blocks: np.ndarray, step: np.ndarray) -> float:
+        """``step^T H step`` from the Hessian's blocks, without assembling H."""
+        d = step.reshape(self.N, self.n)
+        a, b = d[:-1], d[1:]
+        return float(
+            np.einsum('ki,kij,kj->', a, blocks[0, 0], a) + np.einsum('ki,kij,kj->', a, blocks[0, 1], b)
+            + np.einsum('ki,kij,kj->', b, blocks[1, 0], a)
+            + np.einsum('ki,kij,kj->', b, blocks[1, 1], b)
+        )
+
+    @property
+    def bandwidth(self) -> int:
+        """Lower (= upper) bandwidth of the node-major Hessian."""
+        return 2 * self.n - 1
+
+
+class BandedLU:
+    """LU factorisation of banded matrices by LAPACK's gbtrf/gbtrs.
+
+    Cheaper than SuperLU for the narrow block-tridiagonal systems here; installed into
+    scipy's BDF (whose sparse path would call splu) and used by the Newton polish.
+    """
+
+    def __init__(self, bandwidth: int):
+        self.k = bandwidth
+
+    def factor_banded(self, ab: np.ndarray):
+        """Factor a matrix given in gbtrf storage (2k extra rows on top)."""
+        lu, piv, info = dgbtrf(ab, self.k, self.k, overwrite_ab=True)
+        if info < 0:
+            raise ValueError(f'gbtrf: illegal argument {-info}')
+        return lu, piv
+
+    def factor(self, A: sp.spmatrix):
+        """Factor a sparse matrix whose entries lie within the band."""
+        coo = A.tocoo()
+        k = self.k
+        ab = np.zeros((3 * k + 1, A.shape[0]))
+        ab[2 * k + coo.row - coo.col, coo.col] = coo.data
+        return self.factor_banded(ab)
+
+    def solve(self, factors, b: np.ndarray) -> np.ndarray:
+        """Solve with the factors of :meth:`factor`."""
+        lu, piv = factors
+        x, info = dgbtrs(lu, self.k, self.k, b, piv)
+        return x
 
 
 def integrate_flow(
     disc: Discretization,
     X0: np.ndarray,
-    options: FlowOptions,
+    options: SolverSettings,
     *,
+    snapshot_s: tuple[float, ...] = (),
     on_snapshot: SnapshotCallback | None = None,
     should_stop: CancelCheck | None = None,
     deadline: float | None = None,
 ) -> FlowResult:
     """Evolve the curve ``X0`` (N x n) by the heat flow until it settles, then polish it.
 
-    ``on_snapshot(s, action, X)`` is called at ``s = 0``, at each of ``options.snapshot_s``
-    reached, and at the end. ``should_stop()`` and the wall-clock ``deadline`` (a
-    ``time.monotonic()`` value) are checked at every step of the integrator.
+    The flow runs until the curve's speed ``max |X_s|`` drops below ``settle_tol``; the Newton
+    polish then solves the steady state. Should the polish not converge, the flow resumes with
+    a ten times tighter ``settle_tol`` from where it was, until ``s_max``.
+    ``on_snapshot(s, action, X)`` is called at ``s = 0``, at each of ``snapshot_s`` reached and
+    at the end; ``should_stop()`` and the wall-clock ``deadline`` (a ``time.monotonic()``
+    value) are checked at every step of the integrator and of the polish.
     """
-    shape = X0.shape
-    free = disc.free
-    counters = {'rhs': 0, 'jac': 0}
-    form = FlowForm(options.form)
-
-    def check() -> None:
-        if should_stop is not None and should_stop():
-            raise _Stop(FlowStatus.CANCELLED, 'cancelled during the flow')
-        if deadline is not None and time.monotonic() > deadline:
-            raise _Stop(FlowStatus.TIMEOUT, 'the time limit ran out during the flow')
-
-    def fun(_s: float, y: np.ndarray) -> np.ndarray:
-        counters['rhs'] += 1
-        X = y.reshape(shape)
-        g = disc.gradient(X).ravel()
-        if form is FlowForm.PLAIN:
-            f = -g * disc._inv_mass
-        else:
-            f = -(disc.rhs_matrix(X, form) @ g)
-        f[~free] = 0.0
-        return f
-
-    def jac(_s: float, y: np.ndarray) -> sp.spmatrix:
-        counters['jac'] += 1
-        X = y.reshape(shape)
-        _, H = disc.gradient(X, with_hessian=True)
-        P = disc.rhs_matrix(X, form)
-        J = -(sp.diags(disc._inv_mass) @ H) if P is None else -(P @ H)
-        return sp.diags(free.astype(float)) @ J
-
-    y = X0.ravel().astype(float).copy()
-    history = [(0.0, disc.action(X0))]
-    pending = sorted(s for s in options.snapshot_s if 0 < s <= options.s_max)
+    run = _FlowRun(disc, options, snapshot_s, on_snapshot, should_stop, deadline)
+    X, s = X0.astype(float).copy(), 0.0
+    run.history.append((0.0, disc.action(X)))
     if on_snapshot is not None:
-        on_snapshot(0.0, history[0][1], X0.copy())
-    status, message = FlowStatus.MAX_S_REACHED, f'reached s_max = {options.s_max:g} before settling'
-    steps = 0
+        on_snapshot(0.0, run.history[0][1], X.copy())
+    tol, polish_iter, notes = options.settle_tol, 0, []
     try:
-        solver = INTEGRATORS[options.integrator](
-            fun, 0.0, y, options.s_max, rtol=options.rtol, atol=options.atol, jac=jac
-        )
-        while solver.status == 'running':
-            check()
-            s_old, y_old = solver.t, solver.y.copy()
-            solver.step()
-            steps += 1
-            if solver.status == 'failed' or not np.all(np.isfinite(solver.y)):
-                raise _Stop(FlowStatus.DIVERGED, f'the flow diverged at s = {solver.t:.3g}')
-            a_new = disc.action(solver.y.reshape(shape))
-            if not np.isfinite(a_new) or a_new > 1e12 * max(history[0][1], 1.0):
-                raise _Stop(FlowStatus.DIVERGED, f'the action blew up at s = {solver.t:.3g}')
-            history.append((solver.t, a_new))
-            if pending and on_snapshot is not None and pending[0] <= solver.t:
-                dense = solver.dense_output()
-                while pending and pending[0] <= solver.t:
-                    s_snap = pending.pop(0)
-                    X_snap = dense(s_snap).reshape(shape)
-                    on_snapshot(s_snap, disc.action(X_snap), X_snap)
-            if _settled(solver.y - y_old, solver.t - s_old, options.settle_tol):
-                status, message = FlowStatus.SETTLED, f'the action settled at s = {solver.t:.3g}'
+        while True:
+            X, s, settled = run.flow(X, s, tol)
+            where = f'at s = {s:.3g}'
+            if not options.polish:
+                status = FlowStatus.SETTLED if settled else FlowStatus.MAX_S_REACHED
+                message = (f'the flow settled {where}' if settled else
+                           f'reached s_max = {options.s_max:g} before settling')
                 break
-        y = solver.y
+            X, its, converged = newton_polish(disc, X, options, run.check, s)
+            polish_iter += its
+            if converged:
+                status = FlowStatus.SETTLED
+                message = f'the flow settled {where}; Newton polish: {polish_iter} iterations'
+                break
+            if not settled:
+                status = FlowStatus.MAX_S_REACHED
+                message = (f'reached s_max = {options.s_max:g} and the Newton polish did not '
+                           'converge: raise s_max or polish_max_iter')
+                break
+            notes.append(s)
+            tol /= 10
     except _Stop as stop:
-        status, message = stop.status, stop.message
-        y = solver.y if 'solver' in locals() else y
+        status, message, X = stop.status, stop.message, run.last
     except (np.linalg.LinAlgError, RuntimeError, ValueError) as exc:
-        status, message = FlowStatus.DIVERGED, f'the flow failed: {exc}'
-    X = y.reshape(shape).copy()
-    polish_iter = 0
-    if options.polish and status in (FlowStatus.SETTLED, FlowStatus.MAX_S_REACHED):
-        X, polish_iter, converged, note = newton_polish(
-            disc, X, options, check, history[-1][0]
-        )
-        if converged and status is FlowStatus.MAX_S_REACHED:
-            status, message = FlowStatus.SETTLED, 'the Newton polish reached the steady state'
-        message += note
-    g = disc.gradient(X) if np.all(np.isfinite(X)) else np.full(shape, np.nan)
-    residual = float(np.max(np.abs((g.ravel() * disc._inv_mass)[free]), initial=0.0))
-    action = disc.action(X) if np.all(np.isfinite(X)) else float('nan')
-    s_final = history[-1][0]
-    if on_snapshot is not None and np.isfinite(action):
+        status, message, X = FlowStatus.DIVERGED, f'the flow failed: {exc}', run.last
+    finite = bool(np.all(np.isfinite(X)))
+    g = disc.gradient(X) if finite else np.full(X.shape, np.nan)
+    residual = float(np.max(np.abs(g.ravel() * run.inv_mass), initial=0.0))
+    action = disc.action(X) if finite else float('nan')
+    s_final = run.history[-1][0]
+    if on_snapshot is not None and finite and np.isfinite(action):
         on_snapshot(s_final, action, X.copy())
     return FlowResult(
         status=status,
@@ -291,13 +325,96 @@ def integrate_flow(
         curve=X,
         s_final=s_final,
         action=action,
-        action_history=np.array(history),
-        steps=steps,
-        rhs_evaluations=counters['rhs'],
-        jacobian_evaluations=counters['jac'],
+        action_history=np.array(run.history),
+        steps=run.steps,
+        rhs_evaluations=run.rhs_evaluations,
+        jacobian_evaluations=run.jacobian_evaluations,
         polish_iterations=polish_iter,
         residual=residual,
+        extras={'polish_restarts': notes},
     )
+
+
+class _FlowRun:
+    """The state of one flow: the integrator's right-hand side, Jacobian and bookkeeping."""
+
+    def __init__(self, disc, options, snapshot_s, on_snapshot, should_stop, deadline):
+        self.disc = disc
+        self.options = options
+        self.form = FlowForm(options.form)
+        self.pending = sorted(s for s in snapshot_s if 0 < s <= options.s_max)
+        self.on_snapshot = on_snapshot
+        self.should_stop = should_stop
+        self.deadline = deadline
+        self.history: list[tuple[float, float]] = []
+        self.steps = self.rhs_evaluations = self.jacobian_evaluations = 0
+        self.inv_mass = disc.free * np.repeat(1.0 / disc.mass, disc.n)
+        self.plain_scaling = disc.row_scaling(np.zeros((disc.N, disc.n)), FlowForm.PLAIN)
+        self.last: np.ndarray | None = None
+
+    def check(self) -> None:
+        """Raise :class:`_Stop` when the caller cancelled or the time limit ran out."""
+        if self.should_stop is not None and self.should_stop():
+            raise _Stop(FlowStatus.CANCELLED, 'cancelled during the flow')
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise _Stop(FlowStatus.TIMEOUT, 'the time limit ran out during the flow')
+
+    def fun(self, _s: float, y: np.ndarray) -> np.ndarray:
+        """``X_s = -P M^{-1} grad A_h(X)``, flattened; zero on held entries."""
+        self.rhs_evaluations += 1
+        X = y.reshape(self.disc.N, self.disc.n)
+        g = self.disc.gradient(X)
+        if self.form is FlowForm.PLAIN:
+            return -(g.ravel() * self.inv_mass)
+        return -np.matmul(self.disc.row_scaling(X, self.form), g[:, :, None]).ravel()
+
+    def jac(self, _s: float, y: np.ndarray) -> sp.spmatrix:
+        """The Jacobian of :meth:`fun`: ``-P M^{-1} H`` (P frozen for the preconditioned form)."""
+        self.jacobian_evaluations += 1
+        X = y.reshape(self.disc.N, self.disc.n)
+        _, blocks = self.disc.gradient(X, with_hessian=True)
+        plain = self.form is FlowForm.PLAIN
+        R = self.plain_scaling if plain else self.disc.row_scaling(X, self.form)
+        return self.disc.sparse(blocks, -R)
+
+    def flow(self, X: np.ndarray, s0: float, settle_tol: float) -> tuple[np.ndarray, float, bool]:
+        """Integrate from ``(s0, X)`` until the speed is below ``settle_tol`` or ``s_max``."""
+        disc, options = self.disc, self.options
+        shape = X.shape
+        self.last = X
+        if s0 >= options.s_max:
+            return X, s0, False
+        solver = INTEGRATORS[options.integrator](
+            self.fun, s0, X.ravel(), options.s_max, rtol=options.rtol, atol=options.atol,
+            jac=self.jac,
+        )
+        if isinstance(solver, BDF):
+            banded = BandedLU(disc.bandwidth)
+            solver.lu, solver.solve_lu = banded.factor, banded.solve
+        while solver.status == 'running':
+            self.check()
+            s_old, y_old = solver.t, solver.y.copy()
+            solver.step()
+            self.steps += 1
+            if solver.status == 'failed' or not np.all(np.isfinite(solver.y)):
+                raise _Stop(FlowStatus.DIVERGED, f'the flow diverged at s = {solver.t:.3g}: '
+                            'try a smaller penalty, another initial curve or terminal_time')
+            X_new = solver.y.reshape(shape)
+            a_new = disc.action(X_new)
+            if not np.isfinite(a_new) or a_new > 1e12 * max(self.history[0][1], 1.0):
+                raise _Stop(FlowStatus.DIVERGED, f'the action blew up at s = {solver.t:.3g}: '
+                            'try a smaller penalty, another initial curve or terminal_time')
+            self.last = X_new.copy()
+            self.history.append((solver.t, a_new))
+            if self.pending and self.on_snapshot is not None and self.pending[0] <= solver.t:
+                dense = solver.dense_output()
+                while self.pending and self.pending[0] <= solver.t:
+                    s_snap = self.pending.pop(0)
+                    X_snap = dense(s_snap).reshape(shape)
+                    self.on_snapshot(s_snap, disc.action(X_snap), X_snap)
+            if _settled(solver.y - y_old, solver.t - s_old, settle_tol):
+                return self.last, solver.t, True
+        return self.last, solver.t, False
 
 
 def _settled(dy: np.ndarray, ds: float, tol: float) -> bool:
@@ -312,40 +429,35 @@ def _settled(dy: np.ndarray, ds: float, tol: float) -> bool:
 def newton_polish(
     disc: Discretization,
     X: np.ndarray,
-    options: FlowOptions,
+    options: SolverSettings,
     check: Callable[[], None],
     s_reached: float,
-) -> tuple[np.ndarray, int, bool, str]:
+) -> tuple[np.ndarray, int, bool]:
     """Newton's method on the discrete Euler-Lagrange equations ``grad A_h = 0``.
 
     Damped as ``(H + mu M) dX = -grad A_h``, an implicit-Euler step of the flow of length
     ``1/mu``, starting from ``mu = 1/s_reached``; ``mu`` follows the ratio of actual to predicted
     decrease of the action (a trust region), so the iterates follow the flow into the same local
-    minimum and end with Newton's quadratic convergence. Returns the curve, the iterations,
-    whether it converged, and a note for the message.
+    minimum and end with Newton's quadratic convergence. Returns the curve, the iterations
+    and whether it converged.
     """
     free = disc.free
-    keep = sp.diags(free.astype(float))
-    fixed_rows = sp.diags((~free).astype(float))
-    mass = sp.diags(1.0 / disc._inv_mass)
+    mass = np.repeat(disc.mass, disc.n)
+    lu = BandedLU(disc.bandwidth)
     A = disc.action(X)
     mu = 1.0 / max(s_reached, 1e-6)
     scale = max(1.0, float(np.max(np.abs(X))))
     for it in range(1, options.polish_max_iter + 1):
         check()
-        g, H = disc.gradient(X, with_hessian=True)
+        g, blocks = disc.gradient(X, with_hessian=True)
         g = g.ravel() * free
-        K = (keep @ (H + mu * mass) @ keep + fixed_rows).tocsc()
-        try:
-            step = -splu(K).solve(g)
-        except RuntimeError:
-            step = np.full(g.shape, np.nan)
+        step = -lu.solve(lu.factor_banded(disc.banded(blocks, mu * mass)), g)
         if not np.all(np.isfinite(step)):
             mu = max(10 * mu, 1e-2)
             continue
         X_new = X + step.reshape(X.shape)
         A_new = disc.action(X_new)
-        predicted = g @ step + 0.5 * step @ (H @ step)
+        predicted = g @ step + 0.5 * disc.quadratic(blocks, step)
         if not np.isfinite(A_new):
             rho = -1.0
         elif -predicted < 1e-12 * (1.0 + abs(A)):
@@ -355,11 +467,11 @@ def newton_polish(
         if rho > 0.1:
             X, A = X_new, A_new
             if np.max(np.abs(step)) < options.polish_tol * scale:
-                return X, it, True, f' (Newton polish: {it} iterations)'
+                return X, it, True
         if rho > 0.75:
             mu = 0.0 if mu < 1e-4 else mu / 10
         elif rho < 0.25:
             mu = max(4 * mu, 1e-2)
             if mu > 1e12:
-                return X, it, False, '; the Newton polish stalled'
-    return X, options.polish_max_iter, False, '; the Newton polish did not converge'
+                return X, it, False
+    return X, options.polish_max_iter, False

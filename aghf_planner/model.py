@@ -45,8 +45,7 @@ class ArrayFunction:
         count = len(columns[0])
         out = np.zeros((count, self.size))
         if self._fn is not None:
-            with np.errstate(all='ignore'):
-                values = self._fn(*columns)
+            values = self._fn(*columns)
             for i, value in zip(self._index, values):
                 out[:, i] = value
         return out.reshape((count, *self.shape))

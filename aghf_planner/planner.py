@@ -17,14 +17,7 @@ import numpy as np
 
 from .errors import AghfError, ProblemError, SystemDefinitionError
 from .extraction import extract, true_time
-from .flow import (
-    CancelCheck,
-    Discretization,
-    FlowForm,
-    FlowOptions,
-    FlowStatus,
-    integrate_flow,
-)
+from .flow import CancelCheck, Discretization, FlowStatus, integrate_flow
 from .model import FlowModel, flow_model
 from .problem import Problem, load_problem
 from .systems import complement_columns
@@ -204,7 +197,8 @@ def plan(
             problem = load_problem(problem)
         if solver:
             problem = problem.with_solver(**solver)
-        return _plan(problem, on_snapshot, should_stop, deadline, t_start)
+        with np.errstate(all='ignore'):
+            return _plan(problem, on_snapshot, should_stop, deadline, t_start)
     except SystemDefinitionError as exc:
         return _failure(PlanStatus.INVALID_SYSTEM, str(exc), t_start)
     except ProblemError as exc:
@@ -236,26 +230,15 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
     X0 = initial_curve(problem, model, grid)
     check_invertible(model, X0, grid, 'initial')
     disc = Discretization(model, grid, fixed_mask(problem, model, N), settings.penalty)
-    options = FlowOptions(
-        penalty=settings.penalty,
-        s_max=settings.s_max,
-        form=FlowForm(settings.form),
-        integrator=settings.integrator,
-        rtol=settings.rtol,
-        atol=settings.atol,
-        settle_tol=settings.settle_tol,
-        polish=settings.polish,
-        polish_tol=settings.polish_tol,
-        polish_max_iter=settings.polish_max_iter,
-        snapshot_s=snapshot_schedule(settings.snapshots, settings.s_max) if on_snapshot else (),
-    )
+    schedule = snapshot_schedule(settings.snapshots, settings.s_max) if on_snapshot else ()
     n = system.n
 
     def snapshot(s: float, action: float, X: np.ndarray) -> None:
         tt = true_time(disc, X)
         on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1])))
 
-    flow = integrate_flow(disc, X0, options, on_snapshot=snapshot if on_snapshot else None,
+    flow = integrate_flow(disc, X0, settings, snapshot_s=schedule,
+                          on_snapshot=snapshot if on_snapshot else None,
                           should_stop=should_stop, deadline=deadline)
     status = _FROM_FLOW[flow.status]
     common = dict(

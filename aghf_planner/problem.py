@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from .errors import LimitExceededError, ProblemError
-from .flow import INTEGRATORS, FlowForm
+from .settings import INTEGRATOR_NAMES, FlowForm, SolverSettings
 from .systems import System, get_system
 
 PROBLEM_KEYS = frozenset({
@@ -25,30 +25,6 @@ PROBLEM_KEYS = frozenset({
     'terminal_time', 'initial_scale', 'solver', 'initial_curve', 'name',
 })
 MAX_FILE_BYTES = 1_000_000
-
-
-@dataclass(frozen=True)
-class SolverSettings:
-    """Numerical settings of one plan; every field has a documented default (README)."""
-
-    penalty: float = 1000.0
-    grid_points: int = 100
-    s_max: float = 1.0
-    form: str = FlowForm.PLAIN.value
-    integrator: str = 'BDF'
-    rtol: float = 1e-3
-    atol: float = 1e-5
-    settle_tol: float = 1.0
-    polish: bool = True
-    polish_tol: float = 1e-8
-    polish_max_iter: int = 50
-    endpoint_tolerance: float = 0.1
-    substeps: int = 2
-    snapshots: int = 50
-
-    def as_dict(self) -> dict[str, Any]:
-        """The settings as a plain mapping (for plan.json and the recording)."""
-        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -212,9 +188,10 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
         raise ProblemError(
             f"solver.form: {settings.form!r} is not one of {', '.join(f.value for f in FlowForm)}"
         )
-    if settings.integrator not in INTEGRATORS:
+    if settings.integrator not in INTEGRATOR_NAMES:
         raise ProblemError(
-            f'solver.integrator: {settings.integrator!r} is not one of {", ".join(INTEGRATORS)}'
+            f'solver.integrator: {settings.integrator!r} is not one of '
+            f'{", ".join(INTEGRATOR_NAMES)}'
         )
     if settings.grid_points < 3:
         raise ProblemError(f'solver.grid_points: at least 3, got {settings.grid_points}')

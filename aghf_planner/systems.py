@@ -7,6 +7,7 @@ in YAML, so every system goes through one code path.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -257,12 +258,8 @@ def complement_columns(system: System, x0: np.ndarray) -> tuple[int, ...]:
     from scipy.linalg import qr
 
     n, m = system.n, system.m
-    F = sympy.Matrix(system.inputs)
-    subs = dict(zip(system.symbols, (float(v) for v in x0)))
-    try:
-        F0 = np.array(F.subs(subs).evalf(), dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise SystemDefinitionError(f'system.inputs: F(x) is not finite at the start: {exc}')
+    with np.errstate(all='ignore'):
+        F0 = np.array(_inputs_function(system)(*(float(v) for v in x0)), dtype=float)
     if not np.all(np.isfinite(F0)) or np.linalg.matrix_rank(F0) < m:
         raise SystemDefinitionError(
             'system.inputs: F(x) is not of full column rank at the start state; '
@@ -271,6 +268,12 @@ def complement_columns(system: System, x0: np.ndarray) -> tuple[int, ...]:
     P0 = np.eye(n) - F0 @ np.linalg.pinv(F0)
     _, _, piv = qr(P0, pivoting=True)
     return tuple(sorted(int(i) for i in piv[: n - m]))
+
+
+@functools.lru_cache(maxsize=64)
+def _inputs_function(system: System):
+    """F(x) compiled to numpy, for the numeric choice of the complement at the start."""
+    return sympy.lambdify(system.symbols, sympy.Matrix(system.inputs), modules='numpy')
 
 
 def complement_matrix(system: System, columns: tuple[int, ...]) -> sympy.Matrix:
