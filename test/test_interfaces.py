@@ -170,14 +170,16 @@ def test_flow_snapshot_round_trips_through_serialization():
     assert deserialize_message(serialize_message(snapshot), FlowSnapshot) == snapshot
 
 
-def _stop(process):
-    if process.poll() is None:
-        process.terminate()
+def _stop(server):
+    """Stop the server by closing its stdin; SIGTERM, then SIGKILL, if it does not exit."""
+    server.stdin.close()
+    for escalate in (lambda: None, server.terminate, server.kill):
+        escalate()
         try:
-            process.wait(timeout=10)
+            server.wait(timeout=10)
+            return
         except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+            pass
 
 
 def test_service_call_between_processes_over_loopback(ros_env, tmp_path):
@@ -187,7 +189,7 @@ def test_service_call_between_processes_over_loopback(ros_env, tmp_path):
         server = subprocess.Popen(
             [sys.executable, str(HERE / 'busy_plan_motion_server.py'), service_name],
             env=ros_env,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.PIPE,
             stdout=log,
             stderr=subprocess.STDOUT,
         )
@@ -214,3 +216,4 @@ def test_service_call_between_processes_over_loopback(ros_env, tmp_path):
     assert response.error_code == PlanMotion.Response.BUSY
     assert response.error_msg == "busy, cannot plan for 'parallel_parking' now"
     assert response.recording == ''
+    assert server.returncode == 0, server_log.read_text()
