@@ -1,3 +1,4 @@
+# shellcheck shell=bash
 # Run-time environment of the project's venv (ROS 2 Jazzy from PyPI wheels + aghf_interfaces).
 # Source it (bash), from any folder:  source scripts/env.sh
 # Sourced by every project script; safe under `set -euo pipefail` and when sourced twice.

@@ -45,7 +45,7 @@ ROS_REQUIREMENTS=(
 # One set-up at a time (test.sh and demo.sh both call this script).
 mkdir -p "$ROOT/build"
 exec 9>"$ROOT/build/.setup.lock"
-flock 9
+if command -v flock >/dev/null; then flock 9; fi
 
 # --- 1. system tools ---------------------------------------------------------------------------
 apt_install() {
@@ -101,7 +101,7 @@ if [ "$(cat "$PIP_STAMP" 2>/dev/null)" != "$pip_key" ]; then
   rm -f "$PIP_STAMP"
   # (The filter drops pip's notes about configured local indexes that this machine lacks.)
   if ! "$VENV/bin/python" -m pip install --disable-pip-version-check --no-input -q \
-    "${ROS_REQUIREMENTS[@]}" -e "$ROOT[test,bench]" 2>&1 |
+    "${ROS_REQUIREMENTS[@]}" -e "${ROOT}[test,bench]" 2>&1 |
     { grep -v "^WARNING: Location 'file:" || true; }; then
     die 'pip install failed'
   fi
@@ -148,6 +148,18 @@ for path in glob.glob(os.path.join(venv, 'share', '*', 'cmake', '*.cmake')):
 if fixed:
     print(f'[setup] re-pointed Python/numpy include folders in {fixed} CMake files')
 EOF
+
+# --- 3b. loopback-only DDS for every venv python ---------------------------------------------
+# env.sh sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, but a venv python started without it
+# (an IDE, a bare .venv/bin/python) would discover over multicast on every interface. This .pth
+# file makes each interpreter of the venv set it at start-up, before rclpy can read it.
+pth="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/aghf_ros_env.pth"
+pth_text="import os; os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'; \
+os.environ.setdefault('ROS_DOMAIN_ID', '42')"
+if [ "$(cat "$pth" 2>/dev/null)" != "$pth_text" ]; then
+  printf '%s\n' "$pth_text" >"$pth"
+  log "wrote $pth (loopback-only DDS discovery)"
+fi
 
 # --- 4. aghf_interfaces -----------------------------------------------------------------------
 iface_fresh() {
