@@ -1,0 +1,162 @@
+"""``aghf-plan``: plan from a problem file or an example, write plan.json, plots, a recording.
+
+Exit codes: 0 planned, 1 the plan failed (the message says why), 2 bad input or usage. Errors
+are one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ProblemError
+from .planner import PlanResult, Snapshot, plan
+from .problem import EXAMPLES, Problem, load_problem
+
+
+class _UsageError(Exception):
+    """A command-line argument is malformed (exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, as for every bad input
+        raise _UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``aghf-plan``."""
+    p = _Parser(
+        prog='aghf-plan',
+        description='Plan a motion for an affine control system with the affine geometric '
+                    'heat flow (AGHF).',
+    )
+    p.add_argument('problem', nargs='?', help='problem file (YAML)')
+    p.add_argument('--example', choices=sorted(EXAMPLES), help='plan a built-in example')
+    p.add_argument('-o', '--output', help='write the plan as JSON to this file')
+    p.add_argument('--plot', metavar='DIR', help='write PNG figures into DIR')
+    p.add_argument('--mcap', metavar='FILE', help='record the s-evolution to this MCAP file')
+    p.add_argument('--sweep-terminal-time', metavar='T1:T2:K',
+                   help='also plan with fixed T at K values in [T1, T2] (worker processes)')
+    p.add_argument('--timeout', type=float, help='wall-clock limit of one plan, seconds')
+    p.add_argument('--quiet', action='store_true', help='print nothing on success')
+    return p
+
+
+def _sweep_spec(text: str) -> np.ndarray:
+    try:
+        t1, t2, k = text.split(':')
+        t1, t2, k = float(t1), float(t2), int(k)
+    except ValueError:
+        raise _UsageError(f'--sweep-terminal-time: expected T1:T2:K, got {text!r}') from None
+    if not (0 < t1 < t2 and np.isfinite(t2) and 2 <= k <= 200):
+        raise _UsageError('--sweep-terminal-time: need 0 < T1 < T2 and 2 <= K <= 200')
+    return np.linspace(t1, t2, k)
+
+
+def _fixed_time_plan(problem: Problem) -> tuple[float, float, float, bool]:
+    """One sweep point (runs in a worker process)."""
+    r = plan(problem)
+    return problem.terminal_time, r.energy, r.endpoint_error, r.success
+
+
+def sweep_terminal_time(problem: Problem, times: Sequence[float], workers: int | None = None
+                        ) -> list[tuple[float, float, float, bool]]:
+    """Plan ``problem`` with fixed T at each of ``times``, in parallel worker processes."""
+    problems = [replace(problem, free_terminal_time=False, terminal_time=float(t))
+                for t in times]
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        return list(pool.map(_fixed_time_plan, problems))
+
+
+def summary(result: PlanResult) -> str:
+    """The few lines a person reads after a plan."""
+    return (
+        f'status: {result.status.name} ({int(result.status)}): {result.message}\n'
+        f'T = {result.terminal_time:.6g}  E = {result.energy:.6g}  '
+        f'endpoint error = {result.endpoint_error:.3g}  solve = {result.solve_seconds:.3f} s'
+    )
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """The CLI's body; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    if bool(args.problem) == bool(args.example):
+        raise _UsageError('give a problem file or --example NAME (one of the two)')
+    sweep = _sweep_spec(args.sweep_terminal_time) if args.sweep_terminal_time else None
+    if args.timeout is not None and not (args.timeout > 0 and np.isfinite(args.timeout)):
+        raise _UsageError('--timeout: must be a positive number of seconds')
+    problem = load_problem(args.example or args.problem)
+    snapshots: list[Snapshot] = []
+    recorder = None
+    if args.mcap:
+        from .recording import FlowRecorder
+
+        recorder = FlowRecorder(Path(args.mcap), problem)
+
+    def on_snapshot(snap: Snapshot) -> None:
+        snapshots.append(snap)
+        if recorder is not None:
+            recorder.on_snapshot(snap)
+
+    try:
+        result = plan(problem, on_snapshot=on_snapshot if (args.plot or recorder) else None,
+                      timeout=args.timeout)
+        if recorder is not None:
+            recorder.finish(result)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if args.output:
+        out = Path(args.output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        data = result.to_dict()
+        data['problem'] = problem.describe()
+        out.write_text(json.dumps(data, indent=1))
+    if not args.quiet or not result.success:
+        print(summary(result), file=sys.stdout if result.success else sys.stderr)
+    if args.plot:
+        from .plotting import plot_energy_sweep, write_plots
+
+        files = write_plots(result, snapshots, args.plot)
+        if sweep is not None:
+            points = sweep_terminal_time(problem, sweep)
+            files.append(plot_energy_sweep(
+                [p[0] for p in points], [p[1] for p in points],
+                result.terminal_time if problem.free_terminal_time else None,
+                result.energy if problem.free_terminal_time else None,
+                Path(args.plot) / 'energy_vs_terminal_time.png'))
+            sweep = None
+        if not args.quiet:
+            print(f'plots: {", ".join(str(f) for f in files)}')
+    if sweep is not None:
+        for t, e, err, ok in sweep_terminal_time(problem, sweep):
+            print(f'T = {t:.4g}  E = {e:.6g}  endpoint error = {err:.3g}  '
+                  f'{"ok" if ok else "failed"}')
+    return 0 if result.success else 1
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console entry point: one line and a non-zero exit on any error."""
+    try:
+        code = run(argv)
+    except (_UsageError, ProblemError) as exc:
+        print(f'aghf-plan: error: {exc}', file=sys.stderr)
+        code = 2
+    except OSError as exc:
+        print(f'aghf-plan: error: {exc.filename or ""}: {exc.strerror}', file=sys.stderr)
+        code = 2
+    except KeyboardInterrupt:
+        code = 130
+    sys.exit(code)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,164 @@
+"""PNG figures of a plan: the curve's s-evolution (the paper's Fig. 1), controls, path, A(s).
+
+Used by ``aghf-plan --plot`` and by ``aghf-replay --plot`` (from a recording alone), so both
+draw the same pictures. matplotlib runs headless (Agg).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .planner import PlanResult, Snapshot  # noqa: E402
+
+FIGSIZE = (8.0, 6.0)
+DPI = 100
+PLOT_NAMES = ('curve_evolution.png', 'controls.png', 'path.png', 'action.png')
+
+
+def _axes_states(names: Sequence[str]) -> list[int]:
+    """Indices of up to three states to draw: x, y and a heading when present, else the first."""
+    preferred = [n for n in ('x', 'y', 'theta', 'yaw', 'z') if n in names][:3]
+    idx = [list(names).index(n) for n in preferred]
+    idx += [i for i in range(len(names)) if i not in idx][: 3 - len(idx)]
+    return idx[:3]
+
+
+def pick_snapshots(snapshots: Sequence[Snapshot], count: int = 4) -> list[Snapshot]:
+    """The first, the last and log-spaced ones in between (as s = 0, 1e-4, 1e-3, 1)."""
+    if len(snapshots) <= count:
+        return list(snapshots)
+    s = np.array([max(sn.s, 1e-300) for sn in snapshots])
+    targets = np.logspace(np.log10(s[1]), np.log10(s[-1]), count - 1)[:-1]
+    chosen = {0, len(snapshots) - 1}
+    chosen.update(int(np.argmin(np.abs(np.log(s[1:]) - np.log(t)))) + 1 for t in targets)
+    return [snapshots[i] for i in sorted(chosen)]
+
+
+def plot_curve_evolution(snapshots: Sequence[Snapshot], names: Sequence[str], path: Path) -> Path:
+    """The curve in (x, y, theta) (or the first states) at several s, one panel each."""
+    chosen = pick_snapshots(snapshots)
+    idx = _axes_states(names)
+    fig = plt.figure(figsize=FIGSIZE, dpi=DPI)
+    cols = 2 if len(chosen) > 1 else 1
+    rows = int(np.ceil(len(chosen) / cols))
+    for k, snap in enumerate(chosen):
+        X = snap.states
+        if len(idx) == 3:
+            ax = fig.add_subplot(rows, cols, k + 1, projection='3d')
+            ax.plot(X[:, idx[0]], X[:, idx[1]], X[:, idx[2]], 'k-', lw=1.5)
+            ax.set_zlabel(names[idx[2]])
+        else:
+            ax = fig.add_subplot(rows, cols, k + 1)
+            ax.plot(X[:, idx[0]], X[:, idx[1]], 'k-', lw=1.5)
+        ax.set_xlabel(names[idx[0]])
+        ax.set_ylabel(names[idx[1]])
+        ax.set_title(f's = {snap.s:.3g}   A = {snap.action:.4g}', fontsize=9)
+    fig.suptitle('AGHF: the curve x(., s) as s grows')
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_controls(result: PlanResult, path: Path) -> Path:
+    """The extracted control in true time."""
+    fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
+    for j, name in enumerate(result.control_names):
+        ax.plot(result.time, result.controls[:, j], lw=1.5, label=name)
+    ax.set_xlabel('t (true time)')
+    ax.set_ylabel('u(t)')
+    ax.set_title(f'extracted control: T = {result.terminal_time:.4f}, E = {result.energy:.4f}')
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_path(result: PlanResult, final_curve: Snapshot | None, path: Path) -> Path:
+    """The integrated path against the flowed curve (in the plane, or each state in time)."""
+    names = list(result.state_names)
+    fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
+    if 'x' in names and 'y' in names:
+        ix, iy = names.index('x'), names.index('y')
+        ax.plot(result.states[:, ix], result.states[:, iy], 'b-', lw=2, label='integrated path')
+        if final_curve is not None:
+            ax.plot(final_curve.states[:, ix], final_curve.states[:, iy], 'r--', lw=1,
+                    label='flowed curve x(., s_final)')
+        ax.set_xlabel('x')
+        ax.set_ylabel('y')
+        ax.set_aspect('equal', adjustable='datalim')
+    else:
+        for i, name in enumerate(names):
+            line, = ax.plot(result.time, result.states[:, i], lw=2, label=f'{name} (integrated)')
+            if final_curve is not None:
+                ax.plot(final_curve.time, final_curve.states[:, i], '--', color=line.get_color(),
+                        lw=1, label=f'{name} (curve)')
+        ax.set_xlabel('t (true time)')
+    ax.set_title(f'integrated path (endpoint error {result.endpoint_error:.2e})')
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_action(history: np.ndarray, path: Path) -> Path:
+    """The action A(s) along the flow, log-log."""
+    fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
+    h = np.asarray(history)
+    keep = h[:, 0] > 0
+    ax.loglog(h[keep, 0], h[keep, 1], 'k.-', lw=1)
+    ax.set_xlabel('s')
+    ax.set_ylabel('A(x(., s))')
+    ax.set_title('action along the heat flow')
+    ax.grid(True, which='both', alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_energy_sweep(times: Sequence[float], energies: Sequence[float], free_t: float | None,
+                      free_e: float | None, path: Path) -> Path:
+    """Energy against fixed terminal time, with the free-terminal-time plan marked (Fig. 3)."""
+    fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
+    ax.plot(times, energies, 'ko-', label='fixed T')
+    if free_t is not None and free_e is not None and np.isfinite(free_e):
+        ax.plot([free_t], [free_e], 'r*', ms=15, label=f'free T: T = {free_t:.4f}')
+    ax.set_xlabel('T')
+    ax.set_ylabel('E')
+    ax.set_title('energy against terminal time')
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write_plots(result: PlanResult, snapshots: Sequence[Snapshot], out_dir: str | Path
+                ) -> list[Path]:
+    """All the figures of one plan into ``out_dir``; returns the files written."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    if snapshots:
+        written.append(plot_curve_evolution(snapshots, result.state_names,
+                                            out / PLOT_NAMES[0]))
+    if result.time.size:
+        written.append(plot_controls(result, out / PLOT_NAMES[1]))
+        written.append(plot_path(result, snapshots[-1] if snapshots else None,
+                                 out / PLOT_NAMES[2]))
+    if len(result.action_history):
+        written.append(plot_action(result.action_history, out / PLOT_NAMES[3]))
+    return written

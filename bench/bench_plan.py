@@ -1,0 +1,157 @@
+"""Benchmark of the planner, in one process and one run; prints Markdown tables for the README.
+
+    python bench/bench_plan.py [--repeats 20] [--quick]
+
+Measures: the parallel-parking free-terminal-time plan (whole plan: flow + polish + extraction +
+integrated path, derivation cached) against CasADi + IPOPT direct collocation (degree 3, 100
+intervals, free T; build + solve) on the same problem; the cold first plan of a system
+(derivation included); both flow forms; time against grid points and against state dimension.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import aghf_planner as ap  # noqa: E402
+from aghf_planner.model import flow_model  # noqa: E402
+from aghf_planner.systems import integrator_chain  # noqa: E402
+
+
+def median_time(fn, repeats: int) -> tuple[float, object]:
+    """Median wall time of ``fn()`` over ``repeats`` calls, and the last result."""
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def cold_start_seconds() -> float:
+    """The first plan of a system in a fresh interpreter (imports excluded, derivation in)."""
+    code = (
+        'import time, aghf_planner as ap\n'
+        'p = ap.load_problem("parallel_parking")\n'
+        't0 = time.perf_counter(); r = ap.plan(p); print(time.perf_counter() - t0, r.success)\n'
+    )
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         cwd=ROOT, check=True).stdout.split()
+    return float(out[0])
+
+
+def parking(repeats: int) -> dict:
+    problem = ap.load_problem('parallel_parking')
+    flow_model.cache_clear()
+    t0 = time.perf_counter()
+    ap.plan(problem)
+    cold_in_process = time.perf_counter() - t0
+    rows = {}
+    for form in ('plain', 'preconditioned'):
+        reps = repeats if form == 'plain' else max(3, repeats // 5)
+        p = problem.with_solver(form=form)
+        t, r = median_time(lambda p=p: ap.plan(p), reps)
+        rows[form] = {'median_s': t, 'T': r.terminal_time, 'E': r.energy,
+                      'endpoint_error': r.endpoint_error, 'status': r.status.name,
+                      'steps': r.stats['steps'], 'polish': r.stats['polish_iterations']}
+    p = problem.with_solver(polish=False, settle_tol=1e-3)
+    t, r = median_time(lambda: ap.plan(p), max(3, repeats // 5))
+    rows['plain, no polish'] = {'median_s': t, 'T': r.terminal_time, 'E': r.energy,
+                                'endpoint_error': r.endpoint_error, 'status': r.status.name,
+                                'steps': r.stats['steps'], 'polish': 0}
+    return {'cold_in_process_s': cold_in_process, 'forms': rows}
+
+
+def collocation(repeats: int) -> dict | None:
+    try:
+        from bench.collocation import solve_parallel_parking
+    except ImportError as exc:  # casadi is the optional 'bench' extra
+        return {'error': str(exc)}
+    runs = [solve_parallel_parking() for _ in range(repeats)]
+    total = statistics.median(r.build_seconds + r.solve_seconds for r in runs)
+    r = runs[-1]
+    return {'median_s': total, 'build_s': statistics.median(x.build_seconds for x in runs),
+            'solve_s': statistics.median(x.solve_seconds for x in runs),
+            'T': r.terminal_time, 'E': r.energy, 'endpoint_error': r.endpoint_error}
+
+
+def grid_scaling(points: list[int], repeats: int) -> list[dict]:
+    out = []
+    for N in points:
+        p = ap.load_problem('parallel_parking').with_solver(grid_points=N)
+        t, r = median_time(lambda p=p: ap.plan(p), repeats)
+        out.append({'N': N, 'median_s': t, 'T': r.terminal_time, 'E': r.energy,
+                    'status': r.status.name})
+    return out
+
+
+def dimension_scaling(dims: list[int], repeats: int) -> list[dict]:
+    out = []
+    for n in dims:
+        goal = [1.0] + [0.0] * (n - 1)
+        problem = ap.load_problem({'system': integrator_chain(n), 'start': [0.0] * n,
+                                   'goal': goal, 'terminal_time': float(n)})
+        ap.plan(problem)
+        t, r = median_time(lambda p=problem: ap.plan(p), repeats)
+        out.append({'n': n, 'median_s': t, 'E': r.energy, 'endpoint_error': r.endpoint_error,
+                    'status': r.status.name})
+    return out
+
+
+def main() -> None:
+    ap_ = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap_.add_argument('--repeats', type=int, default=20)
+    ap_.add_argument('--quick', action='store_true', help='fewer repeats and sizes')
+    ap_.add_argument('--json', type=Path, help='also write the numbers as JSON')
+    args = ap_.parse_args()
+    reps = 3 if args.quick else args.repeats
+    results = {'parking': parking(reps), 'cold_start_s': cold_start_seconds(),
+               'collocation': collocation(3 if args.quick else 5)}
+    results['grid'] = grid_scaling([50, 100, 200, 400, 800], max(3, reps // 4))
+    results['dimension'] = dimension_scaling([2, 4, 6, 8, 10, 12], max(3, reps // 4))
+    plain = results['parking']['forms']['plain']
+    col = results['collocation']
+    print('## Parallel parking, free terminal time (lambda = 1000, N = 100)\n')
+    print('| method | median time | T | E | endpoint error | notes |')
+    print('|---|---|---|---|---|---|')
+    for name, row in results['parking']['forms'].items():
+        print(f"| AGHF, {name} | {row['median_s'] * 1e3:.1f} ms | {row['T']:.4f} | "
+              f"{row['E']:.4f} | {row['endpoint_error']:.2e} | {row['status']}, "
+              f"{row['steps']} BDF steps, {row['polish']} Newton |")
+    if col and 'median_s' in col:
+        print(f"| CasADi + IPOPT collocation (build + solve) | {col['median_s'] * 1e3:.1f} ms | "
+              f"{col['T']:.4f} | {col['E']:.4f} | {col['endpoint_error']:.1e} | "
+              f"build {col['build_s'] * 1e3:.0f} ms, solve {col['solve_s'] * 1e3:.0f} ms |")
+        print(f"\nspeed-up of the AGHF plan over collocation: "
+              f"{col['median_s'] / plain['median_s']:.1f}x")
+    elif col:
+        print(f"\ncollocation baseline not run: {col['error']}")
+    print(f"cold start (first plan, derivation included): "
+          f"{results['cold_start_s'] * 1e3:.0f} ms in a fresh process, "
+          f"{results['parking']['cold_in_process_s'] * 1e3:.0f} ms in process\n")
+    print('## Time against grid points N\n')
+    print('| N | median time | ms per 100 points | T | E |')
+    print('|---|---|---|---|---|')
+    for row in results['grid']:
+        print(f"| {row['N']} | {row['median_s'] * 1e3:.1f} ms | "
+              f"{row['median_s'] * 1e5 / row['N']:.1f} | {row['T']:.4f} | {row['E']:.4f} |")
+    print('\n## Time against state dimension (integrator chains, fixed T = n, N = 100)\n')
+    print('| n | median time | E | endpoint error |')
+    print('|---|---|---|---|')
+    for row in results['dimension']:
+        print(f"| {row['n']} | {row['median_s'] * 1e3:.1f} ms | {row['E']:.4g} | "
+              f"{row['endpoint_error']:.1e} |")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1, default=str))
+
+
+if __name__ == '__main__':
+    main()

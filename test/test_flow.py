@@ -1,0 +1,91 @@
+"""The discretisation's derivatives against finite differences, and flow invariants."""
+
+import numpy as np
+import pytest
+
+from aghf_planner.flow import BandedLU, Discretization
+from aghf_planner.model import flow_model
+from aghf_planner.settings import FlowForm
+from aghf_planner.systems import complement_columns, get_system
+
+
+def discretization(name, ftt, N=12, penalty=50.0, seed=0):
+    system = get_system(name)
+    model = flow_model(system, ftt, complement_columns(system, np.zeros(system.n)))
+    grid = np.linspace(0, 1, N)
+    fixed = np.zeros((N, model.n), bool)
+    fixed[0, : system.n] = True
+    fixed[-1, 0] = True
+    disc = Discretization(model, grid, fixed, penalty)
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((N, model.n)) * 0.3
+    if ftt:
+        X[:, model.scale_index] += 1.0
+    return disc, X
+
+
+CASES = [('unicycle', True), ('unicycle', False), ('kinematic_car', False),
+         ('dynamic_unicycle', True), ('double_integrator', False)]
+
+
+@pytest.mark.parametrize('name,ftt', CASES)
+def test_gradient_matches_finite_differences(name, ftt):
+    disc, X = discretization(name, ftt)
+    g = disc.gradient(X).ravel()
+    eps = 1e-6
+    fd = np.empty(X.size)
+    for i in range(X.size):
+        E = np.zeros(X.size)
+        E[i] = eps
+        fd[i] = (disc.action(X + E.reshape(X.shape)) - disc.action(X - E.reshape(X.shape))) / (
+            2 * eps)
+    assert np.allclose(g, fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(fd)))
+
+
+@pytest.mark.parametrize('name,ftt', CASES)
+def test_hessian_matches_finite_differences(name, ftt):
+    disc, X = discretization(name, ftt)
+    _, blocks = disc.gradient(X, with_hessian=True)
+    H = disc.sparse(blocks).toarray()
+    eps = 1e-6
+    fd = np.empty_like(H)
+    for j in range(X.size):
+        E = np.zeros(X.size)
+        E[j] = eps
+        fd[:, j] = (disc.gradient(X + E.reshape(X.shape)).ravel()
+                    - disc.gradient(X - E.reshape(X.shape)).ravel()) / (2 * eps)
+    assert np.allclose(H, fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)))
+    assert np.allclose(H, H.T, atol=1e-9 * np.max(np.abs(H)))
+
+
+def test_banded_solve_matches_dense():
+    disc, X = discretization('unicycle', True)
+    _, blocks = disc.gradient(X, with_hessian=True)
+    shift = np.repeat(disc.mass, disc.n) * 3.0
+    ab = disc.banded(blocks, shift)
+    H = disc.sparse(blocks).toarray() + np.diag(shift)
+    free = disc.free
+    K = H.copy()
+    K[~free, :] = 0
+    K[:, ~free] = 0
+    K[~free, ~free] = 1
+    b = np.random.default_rng(1).standard_normal(X.size) * free
+    lu = BandedLU(disc.bandwidth)
+    assert np.allclose(lu.solve(lu.factor_banded(ab), b), np.linalg.solve(K, b))
+
+
+def test_quadratic_form_matches_the_assembled_hessian():
+    disc, X = discretization('kinematic_car', False)
+    _, blocks = disc.gradient(X, with_hessian=True)
+    d = np.random.default_rng(2).standard_normal(X.size)
+    assert disc.quadratic(blocks, d) == pytest.approx(d @ disc.sparse(blocks) @ d, rel=1e-10)
+
+
+@pytest.mark.parametrize('form', list(FlowForm))
+def test_flow_direction_decreases_the_action(form):
+    disc, X = discretization('unicycle', True)
+    g = disc.gradient(X)
+    R = disc.row_scaling(X, form)
+    f = -np.matmul(R, g[:, :, None])[:, :, 0]
+    assert np.all(f[disc.fixed] == 0)
+    assert np.sum(g * f) < 0
