@@ -94,18 +94,6 @@ BUILTIN_SYSTEMS: dict[str, dict[str, Any]] = {
 }
 
 
-def integrator_chain(n: int) -> dict[str, Any]:
-    """The definition of an n-fold integrator chain (n >= 2, one control): a scaling test case."""
-    states = [f'q{i}' for i in range(n)]
-    return {
-        'name': f'integrator_chain_{n}',
-        'states': states,
-        'controls': ['u'],
-        'drift': states[1:] + [0],
-        'inputs': [[0]] * (n - 1) + [[1]],
-    }
-
-
 def _names(value: Any, key: str, where: str) -> tuple[str, ...]:
     if isinstance(value, str) or not isinstance(value, Sequence) or not value:
         raise SystemDefinitionError(f'{where}.{key}: expected a non-empty list of names')

@@ -23,7 +23,23 @@ sys.path.insert(0, str(ROOT))
 
 import aghf_planner as ap  # noqa: E402
 from aghf_planner.model import flow_model  # noqa: E402
-from aghf_planner.systems import integrator_chain  # noqa: E402
+
+
+def double_integrators(k: int) -> dict:
+    """k independent double integrators (n = 2k states, k controls): a well-posed family."""
+    states = [f'{c}{i}' for i in range(k) for c in ('p', 'v')]
+    inputs = [[1 if (r % 2 and r // 2 == j) else 0 for j in range(k)] for r in range(2 * k)]
+    return {'name': f'double_integrators_{k}', 'states': states,
+            'controls': [f'a{i}' for i in range(k)],
+            'drift': [states[r + 1] if r % 2 == 0 else 0 for r in range(2 * k)],
+            'inputs': inputs}
+
+
+def integrator_chain(n: int) -> dict:
+    """An n-fold chain of integrators with one control (n states)."""
+    states = [f'q{i}' for i in range(n)]
+    return {'name': f'integrator_chain_{n}', 'states': states, 'controls': ['u'],
+            'drift': states[1:] + [0], 'inputs': [[0]] * (n - 1) + [[1]]}
 
 
 def median_time(fn, repeats: int) -> tuple[float, object]:
@@ -94,15 +110,22 @@ def grid_scaling(points: list[int], repeats: int) -> list[dict]:
 
 
 def dimension_scaling(dims: list[int], repeats: int) -> list[dict]:
+    """Plan time against n for k = n/2 double integrators (rest to rest, p_i: 0 -> 1 in
+    T = 1, E = 12 k) and for n-fold integrator chains (q0: 0 -> 1 in T = 1)."""
     out = []
     for n in dims:
-        goal = [1.0] + [0.0] * (n - 1)
-        problem = ap.load_problem({'system': integrator_chain(n), 'start': [0.0] * n,
-                                   'goal': goal, 'terminal_time': float(n)})
-        ap.plan(problem)
-        t, r = median_time(lambda p=problem: ap.plan(p), repeats)
-        out.append({'n': n, 'median_s': t, 'E': r.energy, 'endpoint_error': r.endpoint_error,
-                    'status': r.status.name})
+        row = {'n': n}
+        for label, system, goal in (
+            ('pairs', double_integrators(n // 2), [1.0, 0.0] * (n // 2)),
+            ('chain', integrator_chain(n), [1.0] + [0.0] * (n - 1)),
+        ):
+            problem = ap.load_problem({'system': system, 'start': [0.0] * n, 'goal': goal,
+                                       'terminal_time': 1.0})
+            ap.plan(problem)
+            t, r = median_time(lambda p=problem: ap.plan(p), repeats)
+            row[label] = {'median_s': t, 'E': r.energy, 'endpoint_error': r.endpoint_error,
+                          'status': r.status.name}
+        out.append(row)
     return out
 
 
@@ -143,12 +166,14 @@ def main() -> None:
     for row in results['grid']:
         print(f"| {row['N']} | {row['median_s'] * 1e3:.1f} ms | "
               f"{row['median_s'] * 1e5 / row['N']:.1f} | {row['T']:.4f} | {row['E']:.4f} |")
-    print('\n## Time against state dimension (integrator chains, fixed T = n, N = 100)\n')
-    print('| n | median time | E | endpoint error |')
-    print('|---|---|---|---|')
+    print('\n## Time against state dimension n (fixed T = 1, N = 100)\n')
+    print('| n | n/2 double integrators | E (= 6n) | endpoint error | n-chain | chain status |')
+    print('|---|---|---|---|---|---|')
     for row in results['dimension']:
-        print(f"| {row['n']} | {row['median_s'] * 1e3:.1f} ms | {row['E']:.4g} | "
-              f"{row['endpoint_error']:.1e} |")
+        a, c = row['pairs'], row['chain']
+        print(f"| {row['n']} | {a['median_s'] * 1e3:.1f} ms | {a['E']:.4g} | "
+              f"{a['endpoint_error']:.1e} | {c['median_s'] * 1e3:.1f} ms | {c['status']}, "
+              f"error {c['endpoint_error']:.1e} |")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1, default=str))
 
