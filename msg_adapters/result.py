@@ -1,0 +1,161 @@
+"""Core results -> PlanMotion answers, paths, control trajectories and feedback; and back.
+
+``fill_answer`` and ``fill_error`` fill either a service ``Response`` or an action ``Result``
+(the two have the same fields). The other way, :func:`arrays_from_trajectory` and
+:func:`arrays_from_path` turn the messages back into arrays (for the client and the tests).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import PoseStamped, Quaternion
+from nav_msgs.msg import Path
+
+from aghf_interfaces.msg import ControlTrajectory, ControlTrajectoryPoint
+from aghf_planner.planner import PlanResult, Snapshot
+
+from .errors import ErrorCode, error_code_for
+
+NS = 1_000_000_000
+
+
+def _time_ns(stamp: Time) -> int:
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def _time(ns: int) -> Time:
+    return Time(sec=ns // NS, nanosec=ns % NS)
+
+
+def _duration(seconds: float) -> Duration:
+    ns = int(round(seconds * NS))
+    return Duration(sec=ns // NS, nanosec=ns % NS)
+
+
+def duration_seconds(duration: Duration) -> float:
+    """A builtin_interfaces Duration (or Time) in seconds."""
+    return duration.sec + duration.nanosec / NS
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    """The rotation by ``yaw`` about z."""
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+
+
+def quaternion_yaw(q: Quaternion) -> float:
+    """The yaw of a rotation (exact for rotations about z)."""
+    return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+
+
+def path_from_result(result: PlanResult, pose_map: Mapping[str, str], frame_id: str,
+                     stamp: Time) -> Path:
+    """The integrated states as poses: ``pose_map`` says which states are x, y, z and yaw.
+
+    A state the map does not name is 0 (no yaw: the identity rotation). Each pose is stamped
+    ``stamp`` plus its true time.
+    """
+    path = Path()
+    path.header.frame_id = frame_id
+    path.header.stamp = stamp
+    index = {key: result.state_names.index(name) for key, name in pose_map.items()}
+    start_ns = _time_ns(stamp)
+    for t, x in zip(result.time, result.states, strict=True):
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        pose.header.stamp = _time(start_ns + int(round(float(t) * NS)))
+        position = pose.pose.position
+        for key in ('x', 'y', 'z'):
+            if key in index:
+                setattr(position, key, float(x[index[key]]))
+        if 'yaw' in index:
+            pose.pose.orientation = yaw_quaternion(float(x[index['yaw']]))
+        path.poses.append(pose)
+    return path
+
+
+def trajectory_from_result(result: PlanResult, frame_id: str, stamp: Time) -> ControlTrajectory:
+    """The plan's controls (linear in between samples) and integrated states over time."""
+    msg = ControlTrajectory()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.control_names = list(result.control_names)
+    msg.state_names = list(result.state_names)
+    msg.terminal_time = float(result.terminal_time)
+    msg.energy = float(result.energy)
+    msg.points = [
+        ControlTrajectoryPoint(
+            time_from_start=_duration(float(t)),
+            controls=[float(v) for v in u],
+            states=[float(v) for v in x],
+        )
+        for t, u, x in zip(result.time, result.controls, result.states, strict=True)
+    ]
+    return msg
+
+
+def fill_answer(answer: Any, result: PlanResult, *, pose_map: Mapping[str, str], frame_id: str,
+                stamp: Time, warnings: Iterable[str] = (), recording: str = '') -> Any:
+    """Fill a Response or Result from a plan: error code, message, path, controls, numbers.
+
+    ``error_msg`` is empty for a converged plan; otherwise the core's message. Warnings (a
+    recording that failed, say) are appended to it, ``; ``-separated.
+    """
+    code = error_code_for(result.status)
+    notes = [] if result.status == 0 else [result.message]
+    answer.error_code = int(code)
+    answer.error_msg = '; '.join([*notes, *warnings])
+    answer.terminal_time = float(result.terminal_time)
+    answer.energy = float(result.energy)
+    answer.endpoint_error = float(result.endpoint_error)
+    answer.planning_time = float(result.solve_seconds)
+    answer.recording = recording
+    if len(result.time):
+        answer.path = path_from_result(result, pose_map, frame_id, stamp)
+        answer.controls = trajectory_from_result(result, frame_id, stamp)
+    return answer
+
+
+def fill_error(answer: Any, error: BaseException | ErrorCode, message: str = '', *,
+               planning_time: float = 0.0) -> Any:
+    """Fill a Response or Result for a request that was not planned (invalid, busy, ...).
+
+    The numbers are NaN: there is no plan. ``message`` defaults to the exception's text.
+    """
+    answer.error_code = int(error_code_for(error))
+    answer.error_msg = message or str(error)
+    answer.terminal_time = answer.energy = answer.endpoint_error = math.nan
+    answer.planning_time = float(planning_time)
+    answer.recording = ''
+    return answer
+
+
+def feedback_from_snapshot(snapshot: Snapshot, elapsed: float, feedback_type: type) -> Any:
+    """Action feedback (s, action_value, elapsed) for a snapshot of the flow."""
+    return feedback_type(s=float(snapshot.s), action_value=float(snapshot.action),
+                         elapsed=float(elapsed))
+
+
+def arrays_from_trajectory(msg: ControlTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(time (K,), controls (K x m), states (K x n))`` of a ControlTrajectory."""
+    m, n = len(msg.control_names), len(msg.state_names)
+    time = np.array([duration_seconds(p.time_from_start) for p in msg.points])
+    controls = np.array([list(p.controls) for p in msg.points], dtype=float).reshape(-1, m)
+    states = np.array([list(p.states) for p in msg.points], dtype=float).reshape(-1, n)
+    return time, controls, states
+
+
+def arrays_from_path(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(time since the path's stamp (K,), positions (K x 3), yaw (K,))`` of a Path."""
+    start = _time_ns(path.header.stamp)
+    time = np.array([(_time_ns(p.header.stamp) - start) / NS for p in path.poses])
+    positions = np.array(
+        [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path.poses],
+        dtype=float,
+    ).reshape(-1, 3)
+    yaw = np.array([quaternion_yaw(p.pose.orientation) for p in path.poses])
+    return time, positions, yaw
