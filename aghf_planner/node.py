@@ -1,0 +1,444 @@
+"""The ROS 2 planning node 'aghf_planner': the PlanMotion service and action over the core.
+
+- service ``~/plan`` (aghf_interfaces/srv/PlanMotion) and action ``~/plan_motion``
+  (aghf_interfaces/action/PlanMotion, with feedback s, action value and elapsed time);
+- on every successful plan, ``~/path`` (nav_msgs/Path) and ``~/control_trajectory``
+  (aghf_interfaces/msg/ControlTrajectory), reliable and transient local, depth 1.
+
+The solve runs in one worker thread off the executor's threads, so the node keeps answering while
+it plans; a request that finds the planner busy is answered BUSY at once (``busy_policy:
+reject``) or waits in a bounded queue (``queue``). Requests become problems, and results
+answers, only through :mod:`msg_adapters`.
+
+Run: ``aghf-planner-node`` or ``python -m aghf_planner.node [--ros-args -p name:=value ...]``.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+import traceback
+from concurrent.futures import CancelledError, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rclpy
+import yaml
+from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from aghf_interfaces.action import PlanMotion as PlanMotionAction
+from aghf_interfaces.msg import ControlTrajectory
+from aghf_interfaces.srv import PlanMotion as PlanMotionService
+from aghf_planner.errors import ProblemError
+from aghf_planner.planner import PlanResult, Snapshot, plan
+from aghf_planner.problem import Limits
+from msg_adapters import (
+    ErrorCode,
+    PlanJob,
+    RequestDefaults,
+    error_name,
+    feedback_from_snapshot,
+    fill_answer,
+    fill_error,
+    job_from_request,
+)
+
+NODE_NAME = 'aghf_planner'
+BUSY_POLICIES = ('reject', 'queue')
+# Executor threads beyond the ones a full queue can keep waiting: for cancels, BUSY answers,
+# goal requests and parameter services.
+SPARE_THREADS = 4
+# Seconds between two checks of the stop flag while spinning.
+SPIN_PERIOD = 0.2
+
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def _float_range(low: float, high: float) -> dict[str, Any]:
+    return {'floating_point_range': [FloatingPointRange(from_value=low, to_value=high, step=0.0)]}
+
+
+def _int_range(low: int, high: int) -> dict[str, Any]:
+    return {'integer_range': [IntegerRange(from_value=low, to_value=high, step=1)]}
+
+
+# name, default, description, descriptor extras. docs/node.md has the same table.
+PARAMETERS = (
+    ('default_penalty', 1000.0,
+     'Penalty of the AGHF metric on the uncontrolled directions, for requests with penalty 0',
+     _float_range(1e-3, 1e12)),
+    ('default_grid_points', 100,
+     'Grid points of the path, for requests with grid_points 0', _int_range(3, 100_000)),
+    ('default_s_max', 1.0,
+     'Flow time s at which the heat flow stops, for requests with s_max 0',
+     _float_range(1e-6, 1e6)),
+    ('planning_timeout', 60.0,
+     'Wall-clock limit of one plan in seconds, for requests with timeout 0',
+     _float_range(0.001, 86_400.0)),
+    ('frame_id', 'map', 'Frame of the returned path, for requests with an empty frame_id', {}),
+    ('max_grid_points', 2000,
+     'Largest grid_points a request may ask for (more is INVALID_REQUEST)',
+     _int_range(3, 100_000)),
+    ('max_state_dimension', 16,
+     'Largest number of states a system may have (more is INVALID_REQUEST)', _int_range(1, 64)),
+    ('busy_policy', 'reject',
+     "While a plan runs: 'reject' answers new requests BUSY at once, 'queue' lets up to "
+     'queue_size of them wait their turn (BUSY when the queue is full)', {}),
+    ('queue_size', 4, "Requests that may wait under busy_policy 'queue' (read only)",
+     {**_int_range(1, 64), 'read_only': True}),
+    ('record_by_default', False,
+     'Record every plan to an MCAP file, not only the requests with record set', {}),
+    ('recording_dir', '.', 'Folder of the recordings; it must exist and be writable', {}),
+    ('feedback_period', 0.1, 'Least seconds between two action feedback messages',
+     _float_range(0.0, 60.0)),
+)
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The node's parameters as read for one request."""
+
+    defaults: RequestDefaults
+    limits: Limits
+    busy_policy: str
+    queue_size: int
+    record_by_default: bool
+    recording_dir: str
+    feedback_period: float
+
+    @property
+    def capacity(self) -> int:
+        """Requests admitted at once: the one planning, plus the queue."""
+        return 1 + (self.queue_size if self.busy_policy == 'queue' else 0)
+
+
+class Admission:
+    """Counts the requests admitted (planning or queued) against the capacity."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._admitted = 0
+
+    def try_admit(self, capacity: int) -> bool:
+        with self._lock:
+            if self._admitted >= capacity:
+                return False
+            self._admitted += 1
+            return True
+
+    def release(self) -> None:
+        with self._lock:
+            self._admitted -= 1
+
+
+@dataclass
+class Outcome:
+    """What the worker thread hands back: the result, the recording and any warnings."""
+
+    result: PlanResult
+    recording: str
+    warnings: list[str]
+
+
+class PlannerNode(Node):
+    """The 'aghf_planner' node: the PlanMotion service and action, and the plan topics."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        for name, default, description, extras in PARAMETERS:
+            self.declare_parameter(
+                name, default, ParameterDescriptor(description=description, **extras)
+            )
+        self._stopping = threading.Event()
+        self._admission = Admission()
+        self._solver = ThreadPoolExecutor(max_workers=1, thread_name_prefix='aghf_solver')
+        self._path_pub = self.create_publisher(PathMsg, '~/path', LATCHED)
+        self._trajectory_pub = self.create_publisher(
+            ControlTrajectory, '~/control_trajectory', LATCHED
+        )
+        group = ReentrantCallbackGroup()
+        self._service = self.create_service(
+            PlanMotionService, '~/plan', self._on_plan, callback_group=group
+        )
+        self._action = ActionServer(
+            self, PlanMotionAction, '~/plan_motion',
+            execute_callback=self._on_execute,
+            goal_callback=self._on_goal,
+            cancel_callback=self._on_cancel,
+            callback_group=group,
+        )
+        self.get_logger().info(
+            f'ready: service {self._service.service_name}, action '
+            f'{self.resolve_topic_name("~/plan_motion")}'
+        )
+
+    @property
+    def executor_threads(self) -> int:
+        """Threads a MultiThreadedExecutor needs so that a full queue blocks nobody."""
+        return self.get_parameter('queue_size').value + 1 + SPARE_THREADS
+
+    # --- parameters ----------------------------------------------------------------------------
+    def _check_parameters(self, parameters) -> SetParametersResult:
+        for p in parameters:
+            if p.name == 'busy_policy' and p.value not in BUSY_POLICIES:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'busy_policy: {p.value!r} is not one of {", ".join(BUSY_POLICIES)}',
+                )
+        return SetParametersResult(successful=True)
+
+    def _settings(self) -> Settings:
+        p = {name: self.get_parameter(name).value for name, *_ in PARAMETERS}
+        return Settings(
+            defaults=RequestDefaults(
+                penalty=p['default_penalty'],
+                grid_points=p['default_grid_points'],
+                s_max=p['default_s_max'],
+                timeout=p['planning_timeout'],
+                frame_id=p['frame_id'],
+            ),
+            limits=Limits(
+                max_grid_points=p['max_grid_points'], max_dimension=p['max_state_dimension']
+            ),
+            busy_policy=p['busy_policy'],
+            queue_size=p['queue_size'],
+            record_by_default=p['record_by_default'],
+            recording_dir=p['recording_dir'],
+            feedback_period=p['feedback_period'],
+        )
+
+    # --- service and action callbacks ------------------------------------------------------------
+    def _on_plan(self, request, response):
+        return self._serve(request, response, admitted=False)
+
+    def _on_goal(self, goal_request) -> GoalResponse:
+        # The goal takes its place here; _serve releases it.
+        if self._stopping.is_set() or not self._admission.try_admit(self._settings().capacity):
+            self.get_logger().warning(
+                f'goal for {goal_request.system or "a defined system"!r} rejected: busy'
+            )
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        return CancelResponse.ACCEPT
+
+    def _on_execute(self, goal_handle):
+        result = self._serve(goal_handle.request, PlanMotionAction.Result(), admitted=True,
+                             goal_handle=goal_handle)
+        if result.error_code == ErrorCode.NONE:
+            goal_handle.succeed()
+        elif result.error_code == ErrorCode.CANCELLED and goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        else:
+            goal_handle.abort()
+        return result
+
+    # --- one request, service or action ----------------------------------------------------------
+    def _serve(self, request, answer, *, admitted: bool, goal_handle=None):
+        """Validate, plan in the worker thread and fill ``answer``; never raises.
+
+        ``admitted``: the request already holds its place (an accepted goal); it is released
+        here either way.
+        """
+        t0 = time.monotonic()
+        kind = 'goal' if goal_handle is not None else 'request'
+        held = admitted
+        try:
+            settings = self._settings()
+            job = job_from_request(request, settings.defaults, settings.limits)
+            if not held:
+                held = not self._stopping.is_set() and self._admission.try_admit(
+                    settings.capacity)
+                if not held:
+                    return fill_error(answer, ErrorCode.BUSY, self._busy_message(settings))
+            outcome = self._solver.submit(self._solve, job, settings, goal_handle, t0).result()
+            return self._answer(answer, job, outcome, kind)
+        except CancelledError:  # still queued when the node shut down
+            return fill_error(answer, ErrorCode.CANCELLED,
+                              'cancelled: the planner node is shutting down',
+                              planning_time=time.monotonic() - t0)
+        except ProblemError as exc:
+            self.get_logger().warning(f'{kind} rejected: {exc}')
+            return fill_error(answer, exc, planning_time=time.monotonic() - t0)
+        except Exception as exc:  # the last resort: log the trace, answer, stay up
+            self.get_logger().error(f'{kind} failed unexpectedly:\n{traceback.format_exc()}')
+            return fill_error(answer, ErrorCode.SOLVER_FAILED, f'internal error: {exc}',
+                              planning_time=time.monotonic() - t0)
+        finally:
+            if held:
+                self._admission.release()
+
+    def _busy_message(self, settings: Settings) -> str:
+        if self._stopping.is_set():
+            return 'busy: the planner node is shutting down'
+        return (f'busy: a plan is running (busy_policy {settings.busy_policy}, at most '
+                f'{settings.capacity} admitted); try again later')
+
+    def _answer(self, answer, job: PlanJob, outcome: Outcome, kind: str):
+        """Fill ``answer`` from the plan, log it, and publish the plan when it succeeded."""
+        fill_answer(
+            answer, outcome.result,
+            pose_map=job.problem.system.pose_map(),
+            frame_id=job.frame_id,
+            stamp=self.get_clock().now().to_msg(),
+            warnings=outcome.warnings,
+            recording=outcome.recording,
+        )
+        result = outcome.result
+        self.get_logger().info(
+            f'{kind} {job.problem.system.name}: {error_name(answer.error_code)} '
+            f'(T = {result.terminal_time:.4g}, E = {result.energy:.4g}, '
+            f'endpoint error = {result.endpoint_error:.3g}, {result.solve_seconds:.3f} s)'
+            + (f': {answer.error_msg}' if answer.error_msg else '')
+        )
+        if answer.error_code == ErrorCode.NONE:
+            self._path_pub.publish(answer.path)
+            self._trajectory_pub.publish(answer.controls)
+        return answer
+
+    # --- the worker thread -----------------------------------------------------------------------
+    def _solve(self, job: PlanJob, settings: Settings, goal_handle, t0: float) -> Outcome:
+        """Plan ``job`` (in the solver thread), feeding the action and the recorder."""
+        warnings: list[str] = []
+        recorder, recording = None, ''
+        if job.record or settings.record_by_default:
+            recorder, recording = self._open_recorder(job, settings, warnings)
+        last_feedback = [-float('inf')]
+
+        def on_snapshot(snapshot: Snapshot) -> None:
+            nonlocal recorder, recording
+            if recorder is not None:
+                try:
+                    recorder.on_snapshot(snapshot)
+                except OSError as exc:
+                    recorder, recording = self._drop_recorder(recorder, exc, warnings)
+            now = time.monotonic()
+            if goal_handle is not None and now - last_feedback[0] >= settings.feedback_period:
+                last_feedback[0] = now
+                goal_handle.publish_feedback(
+                    feedback_from_snapshot(snapshot, now - t0, PlanMotionAction.Feedback)
+                )
+
+        def should_stop() -> bool:
+            return self._stopping.is_set() or (
+                goal_handle is not None and goal_handle.is_cancel_requested
+            )
+
+        wants_snapshots = recorder is not None or goal_handle is not None
+        result = plan(job.problem, on_snapshot=on_snapshot if wants_snapshots else None,
+                      should_stop=should_stop, timeout=job.timeout)
+        if recorder is not None:
+            try:
+                recorder.finish(result)
+            except OSError as exc:
+                recorder, recording = self._drop_recorder(recorder, exc, warnings)
+            finally:
+                if recorder is not None:
+                    recorder.close()
+        return Outcome(result, recording, warnings)
+
+    def _open_recorder(self, job: PlanJob, settings: Settings, warnings: list[str]):
+        """A FlowRecorder for ``job``, or None with a warning; never fails the plan."""
+        try:
+            from aghf_planner.recording import FlowRecorder, recording_path
+        except ImportError as exc:
+            warnings.append(f'not recorded: the recorder is not available ({exc})')
+            self.get_logger().warning(warnings[-1])
+            return None, ''
+        try:
+            path = recording_path(Path(settings.recording_dir).expanduser(),
+                                  job.problem.system.name)
+            recorder = FlowRecorder(
+                path, job.problem, frame_id=job.frame_id,
+                request_text=yaml.safe_dump(job.mapping, sort_keys=False),
+            )
+        except OSError as exc:
+            warnings.append(f'not recorded: recording_dir {settings.recording_dir!r}: {exc}')
+            self.get_logger().warning(warnings[-1])
+            return None, ''
+        return recorder, str(path)
+
+    def _drop_recorder(self, recorder, exc: OSError, warnings: list[str]):
+        warnings.append(f'recording stopped: {exc}')
+        self.get_logger().warning(warnings[-1])
+        try:
+            recorder.close()
+        except OSError:
+            pass
+        return None, ''
+
+    # --- shutdown ------------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Stop the running plan (it polls the stop flag) and drop the queued ones; idempotent.
+
+        Waiting callbacks then answer (CANCELLED), so an executor can shut down without hanging.
+        """
+        self._stopping.set()
+        self._solver.shutdown(wait=True, cancel_futures=True)
+
+    def destroy_node(self) -> None:
+        self.stop()
+        self._action.destroy()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``aghf-planner-node``: spin the node on a MultiThreadedExecutor.
+
+    SIGINT and SIGTERM set a stop flag that the spin loop checks every ``SPIN_PERIOD``: rclpy's
+    own signal handler (Jazzy 7.1) now and then fails to wake a spinning executor, which left
+    the node running after SIGINT.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    node = executor = None
+    code = 0
+    try:
+        node = PlannerNode()
+        executor = MultiThreadedExecutor(num_threads=node.executor_threads)
+        executor.add_node(node)
+        while rclpy.ok() and not stop.is_set():
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterException as exc:  # e.g. -p busy_policy:=often, or out of range
+        print(f'{NODE_NAME}: {exc}', file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            node.stop()
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
