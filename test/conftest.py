@@ -28,3 +28,14 @@ def ros_env(monkeypatch):
     monkeypatch.delenv('ROS_STATIC_PEERS', raising=False)
     monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
     return dict(os.environ)
+
+
+@pytest.fixture(scope='module')
+def ros_env_module():
+    """``ros_env`` for a whole module: one planner node process can then serve all its tests."""
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain_id()))
+        monkeypatch.delenv('ROS_STATIC_PEERS', raising=False)
+        monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
+        yield dict(os.environ)

@@ -1,0 +1,117 @@
+"""Helpers for the tests that talk to a real planner node process over DDS on loopback.
+
+The node runs as ``python -m aghf_planner.node`` in a process of its own, in the environment of
+the ``ros_env_module`` fixture (loopback discovery, this run's own ROS_DOMAIN_ID).
+"""
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+
+import msg_adapters
+from aghf_interfaces.action import PlanMotion as PlanMotionAction
+from aghf_interfaces.srv import PlanMotion as PlanMotionService
+from aghf_planner import EXAMPLES
+
+ROOT = Path(__file__).resolve().parent.parent
+PARAMS_FILE = ROOT / 'config' / 'aghf_planner.yaml'
+SERVICE = '/aghf_planner/plan'
+ACTION = '/aghf_planner/plan_motion'
+
+# About 5 s of planning on an idle machine (penalty 1e5 on 1000 points flows to s ~ 0.9).
+LONG_SOLVER = {'penalty': 1e5, 'grid_points': 1000, 's_max': 1e3}
+# About 0.8 s.
+MEDIUM_SOLVER = {'penalty': 1e5, 'grid_points': 250, 's_max': 1e3}
+
+
+def parking_mapping(**solver):
+    """The parallel-parking example, with some solver settings changed."""
+    example = EXAMPLES['parallel_parking']
+    return {**example, 'solver': {**example['solver'], **solver}}
+
+
+def parking_request(kind=PlanMotionService.Request, **solver):
+    """The parallel-parking example as a service request (or action goal) by the adapters."""
+    return msg_adapters.request_from_mapping(parking_mapping(**solver), kind)
+
+
+class PlannerProcess:
+    """``python -m aghf_planner.node`` with parameters, its output in ``log``."""
+
+    def __init__(self, env, log: Path, params_file: Path | None = None, **parameters):
+        self.log = log
+        args = [sys.executable, '-m', 'aghf_planner.node', '--ros-args']
+        if params_file is not None:
+            args += ['--params-file', str(params_file)]
+        for name, value in parameters.items():
+            args += ['-p', f'{name}:={value}']
+        with open(log, 'w') as out:
+            self.process = subprocess.Popen(args, env=env, cwd=ROOT, stdin=subprocess.DEVNULL,
+                                            stdout=out, stderr=subprocess.STDOUT)
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def output(self) -> str:
+        return self.log.read_text()
+
+    def stop(self) -> int:
+        """SIGINT, then SIGKILL if it has not exited within 10 s; the exit code."""
+        if self.alive():
+            self.process.send_signal(signal.SIGINT)
+            try:
+                return self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+        return self.process.wait()
+
+
+class PlannerClient:
+    """A client node in the test process: the service, the action, and a spin helper."""
+
+    def __init__(self, name: str = 'aghf_test_client'):
+        self.node = rclpy.create_node(name)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.service = self.node.create_client(PlanMotionService, SERVICE)
+        self.action = ActionClient(self.node, PlanMotionAction, ACTION)
+
+    def wait_for_planner(self, planner: PlannerProcess, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not (self.service.wait_for_service(timeout_sec=0.5)
+                   and self.action.wait_for_server(timeout_sec=0.5)):
+            assert planner.alive(), f'the node exited:\n{planner.output()}'
+            assert time.monotonic() < deadline, (
+                f'the planner was not discovered in {timeout:g} s:\n{planner.output()}')
+
+    def spin_until(self, condition, timeout: float) -> bool:
+        """Spin until ``condition()`` holds; False if ``timeout`` seconds pass first."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.05)
+        return True
+
+    def result(self, future, timeout: float = 60.0):
+        assert self.spin_until(future.done, timeout), f'no answer in {timeout:g} s'
+        return future.result()
+
+    def call(self, request, timeout: float = 60.0):
+        """A service call's response."""
+        return self.result(self.service.call_async(request), timeout)
+
+    def send_goal(self, goal, feedback=None, timeout: float = 30.0):
+        """The goal handle (accepted or not) of an action goal."""
+        return self.result(self.action.send_goal_async(goal, feedback_callback=feedback),
+                           timeout)
+
+    def destroy(self) -> None:
+        self.action.destroy()
+        self.executor.shutdown()
+        self.node.destroy_node()
