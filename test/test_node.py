@@ -222,6 +222,14 @@ def test_the_params_file_holds_every_parameter_at_its_default():
         name: default for name, default, *_ in PARAMETERS}}}
 
 
+def test_docs_name_every_parameter_and_error_code():
+    text = (PARAMS_FILE.parent.parent / 'docs' / 'node.md').read_text()
+    for name, *_ in PARAMETERS:
+        assert f'| `{name}` |' in text, name
+    for code in ErrorCode:
+        assert f'| `{code.name}` | {int(code)} |' in text, code.name
+
+
 def test_the_node_runs_with_the_params_file_and_the_overrides(client):
     parameters = AsyncParameterClient(client.node, 'aghf_planner')
     assert parameters.wait_for_services(timeout_sec=10)
