@@ -16,7 +16,7 @@ from __future__ import annotations
 import enum
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -40,7 +40,6 @@ class FlowStatus(enum.IntEnum):
     CANCELLED = 2
     TIMEOUT = 3
     DIVERGED = -3
-    SINGULAR = -2
 
 
 @dataclass(frozen=True)
@@ -58,7 +57,7 @@ class FlowResult:
     jacobian_evaluations: int
     polish_iterations: int
     residual: float
-    extras: dict = field(default_factory=dict)
+    polish_restarts: int = 0
 
 
 class _Stop(Exception):
@@ -107,8 +106,10 @@ class Discretization:
         ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
         node = np.arange(N)[:, None, None] * n
         below = np.arange(N - 1)[:, None, None] * n
-        rows = np.concatenate([(node + ii).ravel(), (below + ii).ravel(), (below + n + ii).ravel()])
-        cols = np.concatenate([(node + jj).ravel(), (below + n + jj).ravel(), (below + jj).ravel()])
+        rows = np.concatenate(
+            [(node + ii).ravel(), (below + ii).ravel(), (below + n + ii).ravel()])
+        cols = np.concatenate(
+            [(node + jj).ravel(), (below + n + jj).ravel(), (below + jj).ravel()])
         return rows, cols, self.free[rows] & self.free[cols]
 
     def midpoints(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -218,7 +219,8 @@ class Discretization:
         d = step.reshape(self.N, self.n)
         a, b = d[:-1], d[1:]
         return float(
-            np.einsum('ki,kij,kj->', a, blocks[0, 0], a) + np.einsum('ki,kij,kj->', a, blocks[0, 1], b)
+            np.einsum('ki,kij,kj->', a, blocks[0, 0], a)
+            + np.einsum('ki,kij,kj->', a, blocks[0, 1], b)
             + np.einsum('ki,kij,kj->', b, blocks[1, 0], a)
             + np.einsum('ki,kij,kj->', b, blocks[1, 1], b)
         )
@@ -285,7 +287,7 @@ def integrate_flow(
     run.history.append((0.0, disc.action(X)))
     if on_snapshot is not None:
         on_snapshot(0.0, run.history[0][1], X.copy())
-    tol, polish_iter, notes = options.settle_tol, 0, []
+    tol, polish_iter, restarts = options.settle_tol, 0, 0
     try:
         while True:
             X, s, settled = run.flow(X, s, tol)
@@ -306,7 +308,7 @@ def integrate_flow(
                 message = (f'reached s_max = {options.s_max:g} and the Newton polish did not '
                            'converge: raise s_max or polish_max_iter')
                 break
-            notes.append(s)
+            restarts += 1
             tol /= 10
     except _Stop as stop:
         status, message, X = stop.status, stop.message, run.last
@@ -331,7 +333,7 @@ def integrate_flow(
         jacobian_evaluations=run.jacobian_evaluations,
         polish_iterations=polish_iter,
         residual=residual,
-        extras={'polish_restarts': notes},
+        polish_restarts=restarts,
     )
 
 

@@ -138,5 +138,6 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
             [e for H in hess for e in H], (dim, 2 * dim, 2 * dim), z
         ),
         fbar=ArrayFunction(list(fbar), (dim, dim), x),
-        dynamics=sympy.lambdify([list(system.symbols), u], list(f_true), modules=['math', 'numpy']),
+        dynamics=sympy.lambdify([list(system.symbols), u], list(f_true),
+                                modules=['math', 'numpy']),
     )

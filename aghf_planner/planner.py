@@ -47,7 +47,6 @@ _FROM_FLOW = {
     FlowStatus.CANCELLED: PlanStatus.CANCELLED,
     FlowStatus.TIMEOUT: PlanStatus.TIMEOUT,
     FlowStatus.DIVERGED: PlanStatus.DIVERGED,
-    FlowStatus.SINGULAR: PlanStatus.INVALID_SYSTEM,
 }
 
 
@@ -254,6 +253,7 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
             'rhs_evaluations': flow.rhs_evaluations,
             'jacobian_evaluations': flow.jacobian_evaluations,
             'polish_iterations': flow.polish_iterations,
+            'polish_restarts': flow.polish_restarts,
             'residual': flow.residual,
             'action': flow.action,
         },
