@@ -3,6 +3,7 @@
 The node runs as ``python -m aghf_planner.node`` in a process of its own, in the environment of
 the ``ros_env_module`` fixture (loopback discovery, this run's own ROS_DOMAIN_ID).
 """
+import ctypes
 import signal
 import subprocess
 import sys
@@ -22,6 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PARAMS_FILE = ROOT / 'config' / 'aghf_planner.yaml'
 SERVICE = '/aghf_planner/plan'
 ACTION = '/aghf_planner/plan_motion'
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 # About 5 s of planning on an idle machine (penalty 1e5 on 1000 points flows to s ~ 0.9).
 LONG_SOLVER = {'penalty': 1e5, 'grid_points': 1000, 's_max': 1e3}
@@ -40,6 +42,12 @@ def parking_request(kind=PlanMotionService.Request, **solver):
     return msg_adapters.request_from_mapping(parking_mapping(**solver), kind)
 
 
+def _die_with_parent():
+    """In the child: SIGTERM when the test process dies, so a killed run leaves no node behind."""
+    if sys.platform.startswith('linux'):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 class PlannerProcess:
     """``python -m aghf_planner.node`` with parameters, its output in ``log``."""
 
@@ -52,7 +60,8 @@ class PlannerProcess:
             args += ['-p', f'{name}:={value}']
         with open(log, 'w') as out:
             self.process = subprocess.Popen(args, env=env, cwd=ROOT, stdin=subprocess.DEVNULL,
-                                            stdout=out, stderr=subprocess.STDOUT)
+                                            stdout=out, stderr=subprocess.STDOUT,
+                                            preexec_fn=_die_with_parent)
 
     def alive(self) -> bool:
         return self.process.poll() is None
