@@ -83,20 +83,22 @@ def _int_range(low: int, high: int) -> dict[str, Any]:
     return {'integer_range': [IntegerRange(from_value=low, to_value=high, step=1)]}
 
 
+_REQUEST = RequestDefaults()  # the core's solver defaults
 # name, default, description, descriptor extras. docs/node.md has the same table.
 PARAMETERS = (
-    ('default_penalty', 1000.0,
+    ('default_penalty', _REQUEST.penalty,
      'Penalty of the AGHF metric on the uncontrolled directions, for requests with penalty 0',
      _float_range(1e-3, 1e12)),
-    ('default_grid_points', 100,
+    ('default_grid_points', _REQUEST.grid_points,
      'Grid points of the path, for requests with grid_points 0', _int_range(3, 100_000)),
-    ('default_s_max', 1.0,
+    ('default_s_max', _REQUEST.s_max,
      'Flow time s at which the heat flow stops, for requests with s_max 0',
      _float_range(1e-6, 1e6)),
-    ('planning_timeout', 60.0,
+    ('planning_timeout', _REQUEST.timeout,
      'Wall-clock limit of one plan in seconds, for requests with timeout 0',
      _float_range(0.001, 86_400.0)),
-    ('frame_id', 'map', 'Frame of the returned path, for requests with an empty frame_id', {}),
+    ('frame_id', _REQUEST.frame_id,
+     'Frame of the returned path, for requests with an empty frame_id', {}),
     ('max_grid_points', 2000,
      'Largest grid_points a request may ask for (more is INVALID_REQUEST)',
      _int_range(3, 100_000)),
@@ -326,18 +328,18 @@ class PlannerNode(Node):
         recorder, recording = None, ''
         if job.record or settings.record_by_default:
             recorder, recording = self._open_recorder(job, settings, warnings)
-        last_feedback = [-float('inf')]
+        last_feedback = -float('inf')
 
         def on_snapshot(snapshot: Snapshot) -> None:
-            nonlocal recorder, recording
+            nonlocal recorder, recording, last_feedback
             if recorder is not None:
                 try:
                     recorder.on_snapshot(snapshot)
                 except OSError as exc:
                     recorder, recording = self._drop_recorder(recorder, exc, warnings)
             now = time.monotonic()
-            if goal_handle is not None and now - last_feedback[0] >= settings.feedback_period:
-                last_feedback[0] = now
+            if goal_handle is not None and now - last_feedback >= settings.feedback_period:
+                last_feedback = now
                 goal_handle.publish_feedback(
                     feedback_from_snapshot(snapshot, now - t0, PlanMotionAction.Feedback)
                 )
