@@ -30,7 +30,7 @@ from rclpy.utilities import remove_ros_args
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
-from aghf_planner.problem import EXAMPLES, MAX_FILE_BYTES, parse_yaml
+from aghf_planner.problem import EXAMPLES, read_problem_file
 from msg_adapters import (
     ErrorCode,
     arrays_from_path,
@@ -83,18 +83,9 @@ def load_mapping(args: argparse.Namespace) -> dict[str, Any]:
         raise ClientError('give a problem file or --example NAME (one of the two)')
     if args.example:
         return EXAMPLES[args.example]
-    path = Path(args.problem)
-    try:
-        if path.stat().st_size > MAX_FILE_BYTES:
-            raise ClientError(f'{path}: the file is over {MAX_FILE_BYTES} bytes')
-        text = path.read_text(encoding='utf-8')
-    except OSError as exc:
-        raise ClientError(f'{path}: cannot read the problem file ({exc.strerror})') from None
-    except UnicodeDecodeError:
-        raise ClientError(f'{path}: the problem file is not UTF-8 text') from None
-    data = parse_yaml(text, str(path))
+    data = read_problem_file(args.problem)
     if not isinstance(data, dict):
-        raise ClientError(f'{path}: expected a mapping with system, start, goal, ...')
+        raise ClientError(f'{args.problem}: expected a mapping with system, start, goal, ...')
     return data
 
 

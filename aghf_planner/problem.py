@@ -286,7 +286,12 @@ def load_problem(source: str | os.PathLike | Mapping[str, Any], limits: Limits =
         return problem_from_mapping(source, limits)
     if isinstance(source, str) and source in EXAMPLES:
         return problem_from_mapping(EXAMPLES[source], limits)
-    path = Path(source)
+    return problem_from_mapping(read_problem_file(source), limits)
+
+
+def read_problem_file(path: str | os.PathLike) -> Any:
+    """The parsed YAML of a problem file (size-limited, UTF-8, safe_load), not yet validated."""
+    path = Path(path)
     try:
         if path.stat().st_size > MAX_FILE_BYTES:
             raise ProblemError(f'{path}: the file is over {MAX_FILE_BYTES} bytes')
@@ -295,7 +300,7 @@ def load_problem(source: str | os.PathLike | Mapping[str, Any], limits: Limits =
         raise ProblemError(f'{path}: cannot read the problem file ({exc.strerror})') from None
     except UnicodeDecodeError:
         raise ProblemError(f'{path}: the problem file is not UTF-8 text') from None
-    return problem_from_mapping(parse_yaml(text, str(path)), limits)
+    return parse_yaml(text, str(path))
 
 
 def parse_yaml(text: str, where: str = 'problem') -> Any:

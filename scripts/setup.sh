@@ -93,6 +93,8 @@ pip_key="$(
     printf '%s\n' "${ROS_REQUIREMENTS[@]}"
     "$VENV/bin/python" -c 'import sys; print(sys.version)'
     cat "$ROOT/setup.py"
+    # An editable install lists its packages when made: a new package needs a new install.
+    (cd "$ROOT" && ls -d -- */__init__.py 2>/dev/null)
   } | sha256sum | cut -d' ' -f1
 )"
 if [ "$(cat "$PIP_STAMP" 2>/dev/null)" != "$pip_key" ]; then

@@ -110,7 +110,7 @@ def test_malicious_expression_runs_no_code(tmp_path):
     path.write_text(text)
     r = run(path, '-o', tmp_path / 'plan.json', cwd=tmp_path)
     assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and '__import__' in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and 'not allowed' in r.stderr
     assert not marker.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ['evil.yaml']
 
