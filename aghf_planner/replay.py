@@ -1,0 +1,510 @@
+"""``aghf-replay``: read a flow recording (MCAP), summarise it, plot it, or publish it.
+
+    aghf-replay FILE.mcap                  what is in it: system, snapshots, s range, the plan
+    aghf-replay FILE.mcap --plot DIR       the PNGs of ``aghf-plan --plot``, from the file alone
+    aghf-replay FILE.mcap --publish        the recorded topics into a live ROS 2 graph, at the
+                                           recorded pace (``--rate``), for subscribers that do
+                                           not run ``ros2 bag play``
+
+The reader streams the file record by record with ``mcap`` and decodes with
+``mcap_ros2``'s decoder, so a recording cut short (a planner killed mid-plan) gives what was
+written before the cut; the summary says the file was truncated. Only ``--publish`` imports
+rclpy. Exit codes: 0 done, 2 bad input (a file that is missing, not MCAP, not a flow recording,
+unknown topics); errors are one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .planner import PlanResult, PlanStatus, Snapshot
+
+NS = 1_000_000_000
+TOPIC_PREFIX = '/aghf/'
+
+
+class ReplayError(Exception):
+    """A recording that cannot be read or used (one line, exit 2)."""
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One recorded topic: its type, encoding, schema and the QoS it was offered with."""
+
+    id: int
+    topic: str
+    type: str
+    message_encoding: str
+    qos_yaml: str
+    schema: Any = None
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One recorded message, still CDR encoded."""
+
+    channel: Channel
+    log_time: int
+    publish_time: int
+    data: bytes
+
+
+@dataclass
+class Recording:
+    """What a recording holds; ``truncated`` when it ends before its footer."""
+
+    path: Path
+    truncated: bool = False
+    complete: bool = False
+    error: str = ''
+    channels: dict[str, Channel] = field(default_factory=dict)
+    messages: list[RawMessage] = field(default_factory=list)
+    problem: dict[str, Any] | None = None
+    snapshots: list[Snapshot] = field(default_factory=list)
+    summary: dict[str, Any] | None = None
+    controls: Any = None
+
+    def count(self, topic: str) -> int:
+        return sum(1 for m in self.messages if m.channel.topic == topic)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        if self.controls is not None:
+            return tuple(self.controls.state_names)
+        if self.problem:
+            return tuple(self.problem.get('problem', {}).get('states', ()))
+        return ()
+
+
+# --- reading -------------------------------------------------------------------------------------
+
+def read_recording(path: str | Path) -> Recording:
+    """Read every record of ``path`` in file order, tolerating a file cut short.
+
+    Raises :class:`ReplayError` for a file that cannot be opened or is not MCAP.
+    """
+    from mcap.exceptions import InvalidMagic
+    from mcap.records import Channel as McapChannel
+    from mcap.records import DataEnd, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    rec = Recording(Path(path))
+    try:
+        stream = open(rec.path, 'rb')  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise ReplayError(f'{path}: cannot open the file ({exc.strerror})') from None
+    schemas: dict[int, Any] = {}
+    by_id: dict[int, Channel] = {}
+    records = 0
+    with stream:
+        try:
+            for record in StreamReader(stream, validate_crcs=True).records:
+                records += 1
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, McapChannel):
+                    if record.id not in by_id:
+                        schema = schemas.get(record.schema_id)
+                        ch = Channel(record.id, record.topic,
+                                     schema.name if schema is not None else '',
+                                     record.message_encoding,
+                                     record.metadata.get('offered_qos_profiles', ''), schema)
+                        by_id[record.id] = ch
+                        rec.channels.setdefault(ch.topic, ch)
+                elif isinstance(record, Message):
+                    ch = by_id.get(record.channel_id)
+                    if ch is not None:
+                        rec.messages.append(RawMessage(ch, record.log_time, record.publish_time,
+                                                       record.data))
+                elif isinstance(record, (DataEnd, Footer)):
+                    rec.complete = True
+        except InvalidMagic:
+            raise ReplayError(f'{path}: not an MCAP file') from None
+        except Exception as exc:  # EndOfFile, a struct error, a CRC error: a cut or bad tail
+            if records == 0:
+                raise ReplayError(f'{path}: not an MCAP file ({exc or type(exc).__name__})'
+                                  ) from None
+            rec.truncated = True
+            rec.error = str(exc) or type(exc).__name__
+    if not rec.complete:
+        rec.truncated = True
+    rec.messages.sort(key=lambda m: m.log_time)  # stable: file order within one log time
+    _decode_flow(rec)
+    return rec
+
+
+def _decoders(rec: Recording) -> dict[int, Any]:
+    from mcap_ros2.decoder import DecoderFactory
+
+    factory = DecoderFactory()
+    out = {}
+    for ch in rec.channels.values():
+        if ch.schema is not None:
+            out[ch.id] = factory.decoder_for(ch.message_encoding, ch.schema)
+    return out
+
+
+def _decode_flow(rec: Recording) -> None:
+    """Decode the /aghf/ topics: problem, snapshots, the plan's controls and summary."""
+    decoders = _decoders(rec)
+    for m in rec.messages:
+        topic = m.channel.topic
+        if topic not in ('/aghf/problem', '/aghf/snapshot', '/aghf/plan/controls',
+                         '/aghf/plan/summary'):
+            continue
+        decode = decoders.get(m.channel.id)
+        if decode is None:
+            continue
+        try:
+            msg = decode(m.data)
+        except Exception as exc:  # a message cut or corrupted: keep the rest
+            rec.error = rec.error or f'{topic}: cannot decode a message ({exc})'
+            continue
+        if topic == '/aghf/problem':
+            rec.problem = _json(msg.data)
+        elif topic == '/aghf/snapshot':
+            n = max(len(msg.state_names), 1)
+            times = np.asarray(msg.times, dtype=float)
+            states = np.asarray(msg.states, dtype=float).reshape(len(times), n)
+            rec.snapshots.append(Snapshot(float(msg.s), float(msg.action_value), times, states,
+                                          float(msg.terminal_time)))
+        elif topic == '/aghf/plan/controls':
+            rec.controls = msg
+        else:
+            rec.summary = _json(msg.data)
+
+
+def _json(text: str) -> dict[str, Any] | None:
+    try:
+        value = json.loads(text)
+    except ValueError:
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            return None
+    return value if isinstance(value, dict) else None
+
+
+def _nan(x: Any) -> float:
+    return float('nan') if x is None else float(x)
+
+
+def plan_result(rec: Recording) -> PlanResult:
+    """A :class:`PlanResult` rebuilt from the recording (for :func:`plotting.write_plots`).
+
+    ``action_history`` is the snapshots' (s, action); the plan's arrays are empty when the
+    recording holds no plan (a failed plan, or a file cut before the end).
+    """
+    summary = rec.summary or {}
+    history = np.array([(s.s, s.action) for s in rec.snapshots], dtype=float).reshape(-1, 2)
+    try:
+        status = PlanStatus(int(summary['status']))
+    except (KeyError, TypeError, ValueError):
+        status = PlanStatus.INTERNAL_ERROR
+    message = str(summary.get('message', 'the recording holds no plan summary'))
+    common: dict[str, Any] = dict(
+        success=bool(summary.get('success', False)),
+        status=status,
+        message=message,
+        terminal_time=_nan(summary.get('T')),
+        energy=_nan(summary.get('E')),
+        endpoint_error=_nan(summary.get('endpoint_error')),
+        solve_seconds=float(summary.get('solve_seconds') or 0.0),
+        action_history=history,
+        state_names=rec.state_names,
+    )
+    c = rec.controls
+    if c is None:
+        problem = (rec.problem or {}).get('problem', {})
+        return PlanResult(control_names=tuple(problem.get('controls', ())), **common)
+    m, n = len(c.control_names), len(c.state_names)
+    t = np.array([p.time_from_start.sec + p.time_from_start.nanosec / NS for p in c.points])
+    controls = np.array([list(p.controls) for p in c.points], dtype=float).reshape(-1, m)
+    states = np.array([list(p.states) for p in c.points], dtype=float).reshape(-1, n)
+    common.update(terminal_time=float(c.terminal_time), energy=float(c.energy))
+    return PlanResult(time=t, states=states, controls=controls,
+                      control_names=tuple(c.control_names), **common)
+
+
+# --- the summary ---------------------------------------------------------------------------------
+
+def describe(rec: Recording) -> str:
+    """The lines ``aghf-replay FILE`` prints."""
+    problem = (rec.problem or {}).get('problem', {})
+    lines = [f'file: {rec.path}']
+    if rec.truncated:
+        why = f' ({rec.error})' if rec.error else ''
+        lines.append('state: TRUNCATED: the file ends before its footer (the recording was cut '
+                     f'short); what was written before the cut is shown{why}')
+    else:
+        lines.append('state: complete')
+    if problem:
+        lines.append(f"system: {problem.get('system', '?')}   problem: "
+                     f"{problem.get('name') or '(unnamed)'}   states: "
+                     f"{', '.join(problem.get('states', []))}   start: {problem.get('start')}"
+                     f"   goal: {problem.get('goal')}")
+        lines.append(f"free terminal time: {problem.get('free_terminal_time')}   solver: "
+                     + ', '.join(f'{k}={v}' for k, v in problem.get('solver', {}).items()
+                                 if k in ('penalty', 'grid_points', 's_max', 'form')))
+    else:
+        lines.append('problem: not recorded')
+    snaps = rec.snapshots
+    if snaps:
+        lines.append(f'snapshots: {len(snaps)}   s: {snaps[0].s:.4g} .. {snaps[-1].s:.4g}   '
+                     f'action: {snaps[0].action:.6g} -> {snaps[-1].action:.6g}   '
+                     f'T estimate: {snaps[-1].terminal_time:.6g}')
+    else:
+        lines.append('snapshots: 0')
+    if rec.summary:
+        s = rec.summary
+        lines.append(f"plan: {s.get('status_name', s.get('status'))} ({s.get('status')}): "
+                     f"{s.get('message', '')}")
+        lines.append(f"final: T = {_fmt(s.get('T'))}  E = {_fmt(s.get('E'))}  endpoint error "
+                     f"= {_fmt(s.get('endpoint_error'), '.3g')}  solve = "
+                     f"{_fmt(s.get('solve_seconds'), '.3f')} s")
+    else:
+        lines.append('plan: not recorded (the file ends before the plan)')
+    lines.append('topics:')
+    for topic, ch in sorted(rec.channels.items()):
+        lines.append(f'  {topic}  {ch.type}  {rec.count(topic)} messages')
+    if rec.messages:
+        span = (rec.messages[-1].log_time - rec.messages[0].log_time) / NS
+        lines.append(f'duration: {span:.2f} s of log time')
+    return '\n'.join(lines)
+
+
+def _fmt(x: Any, spec: str = '.6g') -> str:
+    return 'n/a' if x is None else format(float(x), spec)
+
+
+# --- publishing ------------------------------------------------------------------------------
+
+def qos_from_yaml(text: str) -> Any:
+    """An rclpy QoSProfile from ``offered_qos_profiles`` (rosbag2's formats 8 and 9)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import (
+        DurabilityPolicy,
+        HistoryPolicy,
+        LivelinessPolicy,
+        QoSProfile,
+        ReliabilityPolicy,
+    )
+
+    profile = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+    try:
+        items = yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        items = None
+    if not isinstance(items, list) or not items or not isinstance(items[0], dict):
+        return profile
+    item = items[0]
+
+    def policy(enum: Any, key: str) -> Any:
+        value = item.get(key)
+        try:
+            if isinstance(value, int):
+                return enum(value)
+            if isinstance(value, str):
+                return enum[value.upper()]
+        except (KeyError, ValueError):
+            pass
+        return None
+
+    history = policy(HistoryPolicy, 'history')
+    if history is not None and history != HistoryPolicy.SYSTEM_DEFAULT:
+        profile.history = history
+    depth = item.get('depth')
+    if isinstance(depth, int) and depth > 0:
+        profile.depth = depth
+    for key, enum in (('reliability', ReliabilityPolicy), ('durability', DurabilityPolicy),
+                      ('liveliness', LivelinessPolicy)):
+        value = policy(enum, key)
+        if value is not None and value.name not in ('SYSTEM_DEFAULT', 'UNKNOWN',
+                                                    'BEST_AVAILABLE'):
+            setattr(profile, key, value)
+    for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
+        d = item.get(key)
+        if isinstance(d, dict) and isinstance(d.get('sec'), int):
+            sec, nsec = d['sec'], int(d.get('nsec', 0))
+            if 0 < sec < 2**31 - 1 or (sec == 0 and nsec > 0):  # finite and not "default"
+                setattr(profile, key, Duration(seconds=sec, nanoseconds=nsec))
+    return profile
+
+
+def _message_class(type_name: str) -> type:
+    """The Python message class of ``pkg/msg/Type``."""
+    try:
+        from rosidl_runtime_py.utilities import get_message
+    except ImportError:
+        get_message = None
+    if get_message is not None:
+        try:
+            return get_message(type_name)
+        except (AttributeError, ModuleNotFoundError, ValueError):
+            pass
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    try:
+        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError, IndexError):
+        raise ReplayError(f'{type_name}: the message type is not installed '
+                          '(source scripts/env.sh, or install its package)') from None
+
+
+def publish(rec: Recording, topics: Sequence[str], *, rate: float = 1.0, wait: float = 0.0,
+            out=sys.stdout) -> int:
+    """Publish ``topics`` of ``rec`` with rclpy at the recorded pace times ``rate``.
+
+    Each topic is published with the QoS it was recorded with (transient_local topics stay
+    available to late subscribers until the replay ends). With ``wait`` > 0 the replay first
+    waits up to that many seconds for a subscriber on each topic. Returns the exit code.
+    """
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.serialization import deserialize_message
+
+    chosen = [m for m in rec.messages if m.channel.topic in topics]
+    classes = {t: _message_class(rec.channels[t].type) for t in topics}
+    rclpy.init()
+    node = None
+    try:
+        node = rclpy.create_node('aghf_replay')
+        pubs = {t: node.create_publisher(classes[t], t, qos_from_yaml(rec.channels[t].qos_yaml))
+                for t in topics}
+        deadline = time.monotonic() + wait
+        while wait > 0 and time.monotonic() < deadline and rclpy.ok():
+            if all(p.get_subscription_count() > 0 for p in pubs.values()):
+                break
+            time.sleep(0.02)
+        print(f'publishing {len(chosen)} messages on {len(topics)} topics at rate {rate:g}',
+              file=out, flush=True)
+        start_wall = time.monotonic()
+        first = chosen[0].log_time if chosen else 0
+        for m in chosen:
+            due = start_wall + (m.log_time - first) / NS / rate
+            while rclpy.ok():
+                left = due - time.monotonic()
+                if left <= 0:
+                    break
+                time.sleep(min(left, 0.05))
+            if not rclpy.ok():
+                return 130
+            pubs[m.channel.topic].publish(deserialize_message(m.data, classes[m.channel.topic]))
+        for p in pubs.values():  # reliable messages reach the matched subscribers first
+            p.wait_for_all_acked(Duration(seconds=2.0))
+        print('done', file=out, flush=True)
+        return 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+# --- the command line ----------------------------------------------------------------------------
+
+class _UsageError(Exception):
+    """A command-line argument is malformed (exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        raise _UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``aghf-replay``."""
+    p = _Parser(prog='aghf-replay',
+                description='Summarise, plot or publish an AGHF flow recording (MCAP).')
+    p.add_argument('file', help='the recording (.mcap), from aghf-plan --mcap or the node')
+    p.add_argument('--plot', metavar='DIR', help='write the PNG figures of the plan into DIR')
+    p.add_argument('--publish', action='store_true',
+                   help='publish the recorded topics into the ROS 2 graph (needs rclpy)')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='playback speed factor for --publish (default 1: the recorded pace)')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC',
+                   help='publish only these topics (default: all)')
+    p.add_argument('--wait', type=float, default=0.0, metavar='SECONDS',
+                   help='with --publish, first wait up to SECONDS for a subscriber on each '
+                        'topic')
+    p.add_argument('--quiet', action='store_true', help='print no summary')
+    return p
+
+
+def _select_topics(rec: Recording, wanted: Iterable[str] | None) -> list[str]:
+    available = sorted(rec.channels)
+    if wanted is None:
+        return available
+    wanted = list(dict.fromkeys(wanted))
+    unknown = [t for t in wanted if t not in rec.channels]
+    if unknown:
+        raise ReplayError(f'unknown topic(s) {", ".join(unknown)}; the recording has: '
+                          f'{", ".join(available) or "none"}')
+    return wanted
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """The CLI's body; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    if not (args.rate > 0 and np.isfinite(args.rate)):
+        raise _UsageError('--rate: must be a positive number')
+    if not (args.wait >= 0 and np.isfinite(args.wait)):
+        raise _UsageError('--wait: must be a number of seconds, 0 or more')
+    if args.topics and not args.publish:
+        raise _UsageError('--topics: only with --publish')
+    rec = read_recording(args.file)
+    if not any(t.startswith(TOPIC_PREFIX) for t in rec.channels):
+        raise ReplayError(f'{args.file}: no {TOPIC_PREFIX} topics: not a flow recording of '
+                          'aghf_planner')
+    topics = _select_topics(rec, args.topics) if args.publish else []
+    if not args.quiet:
+        print(describe(rec), flush=True)
+    if args.plot:
+        from .plotting import write_plots
+
+        files = write_plots(plan_result(rec), rec.snapshots, args.plot)
+        if not args.quiet:
+            print(f'plots: {", ".join(str(f) for f in files) or "none (nothing to plot)"}')
+    if args.publish:
+        return publish(rec, topics, rate=args.rate, wait=args.wait)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console entry point: one line and exit 2 on any bad input."""
+    try:
+        code = run(argv)
+    except (_UsageError, ReplayError) as exc:
+        print(f'aghf-replay: error: {exc}', file=sys.stderr)
+        code = 2
+    except BrokenPipeError:  # the reader of stdout went away (aghf-replay F | head)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = 1
+    except OSError as exc:
+        print(f'aghf-replay: error: {exc.filename or ""}: {exc.strerror or exc}',
+              file=sys.stderr)
+        code = 2
+    except KeyboardInterrupt:
+        code = 130
+    sys.exit(code)
+
+
+if __name__ == '__main__':
+    main()
