@@ -23,9 +23,10 @@ Log times: the problem and snapshot 0 at ``t0`` (the wall clock at open), snapsh
 flow's decades at an even, watchable pace), the plan messages one step after the last snapshot.
 Header stamps are the wall clock when the snapshot was taken.
 
-Snapshots reach the file (the operating system) in LZ4 chunks at most ``FLUSH_PERIOD`` (50 ms)
-after ``on_snapshot``: a process killed mid-plan leaves a file whose snapshots up to then a
-streaming reader reads (it lacks only the summary and footer).
+Snapshots reach the file (the operating system) in LZ4 chunks within 0.1 s of ``on_snapshot``
+(``FLUSH_PERIOD`` after the last write, checked every half period): a process killed mid-plan
+leaves a file whose snapshots up to then a streaming reader reads (it lacks only the summary
+and footer).
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ LOG_STEP_NS = 100_000_000  # 0.1 s of log time per snapshot
 NS = 1_000_000_000
 SEPARATOR = '=' * 80
 CHUNK_SIZE = 64 * 1024  # an upper bound: a flush ends the chunk sooner
-FLUSH_PERIOD = 0.05  # seconds: snapshots reach the file at most this long after on_snapshot
+FLUSH_PERIOD = 0.05  # seconds: held snapshots are written once the last write is this old
 POLLER_IDLE = 5.0  # seconds without an open recorder before the poller thread stops
 FORMAT_VERSION = 1
 
@@ -630,11 +631,11 @@ class _Poller:
     def _run(cls) -> None:
         idle = 0.0
         while True:
-            time.sleep(FLUSH_PERIOD)
+            time.sleep(FLUSH_PERIOD / 2)
             with cls.lock:
                 recorders = list(cls.recorders)
                 if not recorders:
-                    idle += FLUSH_PERIOD
+                    idle += FLUSH_PERIOD / 2
                     if idle >= POLLER_IDLE:
                         cls.thread = None
                         return
@@ -652,11 +653,12 @@ class FlowRecorder:
     the last write is ``FLUSH_PERIOD`` old; then it encodes what it holds with numpy, adds it to
     the MCAP chunk and flushes the chunk to the file. So a fast plan's burst of snapshots costs
     one write, a slow plan writes each snapshot as it comes, and a shared poller thread writes
-    what is held ``FLUSH_PERIOD`` after it came: a process killed mid-plan loses at most that
-    much. ``finish`` writes the rest and the plan, then closes; ``close`` is idempotent and ends
-    the file (summary and footer) in every exit path; the recorder is also a context manager.
-    Every failure to write is an ``OSError`` (:class:`RecordingError` for the rest), raised by
-    the next call when the poller met it.
+    what is held ``FLUSH_PERIOD`` after the last write (checking every half period): a process
+    killed mid-plan loses at most the last 0.1 s of snapshots. ``finish`` writes the rest and
+    the plan, then closes; ``close`` is idempotent and ends the file (summary and footer) in
+    every exit path; the recorder is also a context manager. Every failure to write is an
+    ``OSError`` (:class:`RecordingError` for the rest), raised by the next call when the poller
+    met it.
     """
 
     def __init__(self, path: str | os.PathLike, problem: Problem, *, frame_id: str = 'map',
