@@ -23,6 +23,8 @@ _aghf_prepend() {
 export AGHF_ROOT="$_aghf_root"
 export VIRTUAL_ENV="$_aghf_venv"
 _aghf_prepend PATH "$_aghf_venv/bin"
+# setup.cfg installs the console scripts where ament (ros2 run) looks: <prefix>/lib/aghf_planner.
+_aghf_prepend PATH "$_aghf_venv/lib/aghf_planner"
 
 # The wheels install in the venv prefix itself: Python packages in its site-packages (so no
 # PYTHONPATH is needed), shared libraries in lib/ with no RPATH, CMake and ament index files in
