@@ -37,7 +37,7 @@ def true_time(disc: Discretization, X: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(disc.dt * a_mid**2)])
 
 
-def extract(disc: Discretization, X: np.ndarray, substeps: int = 2) -> Extraction:
+def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extraction:
     """Controls at the nodes in true time, T, E and the integrated path for curve ``X``."""
     model = disc.model
     n = model.system.n
@@ -78,7 +78,7 @@ def _nodal(time: np.ndarray, u_mid: np.ndarray) -> np.ndarray:
 
 
 def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndarray,
-                   substeps: int = 2) -> np.ndarray:
+                   substeps: int = 1) -> np.ndarray:
     """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes."""
     states = np.empty((len(time), len(x0)))
     x = [float(v) for v in x0]

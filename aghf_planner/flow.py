@@ -78,6 +78,7 @@ class Discretization:
         self.N = len(self.grid)
         self.n = model.n
         self.dt = np.diff(self.grid)
+        self._inv_dt = (1.0 / self.dt)[:, None]
         self.fixed = np.asarray(fixed, dtype=bool).reshape(self.N, self.n)
         self.free = ~self.fixed.ravel()
         self.d = model.weights(penalty)
@@ -114,7 +115,8 @@ class Discretization:
 
     def midpoints(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Midpoint states and slopes of every interval: the Lagrangian's arguments."""
-        return (X[:-1] + X[1:]) / 2, np.diff(X, axis=0) / self.dt[:, None]
+        a, b = X[:-1], X[1:]
+        return (a + b) * 0.5, (b - a) * self._inv_dt
 
     def residual(self, X: np.ndarray) -> np.ndarray:
         """``w`` on every interval, shape (N-1, n)."""
@@ -134,11 +136,11 @@ class Discretization:
         """
         xb, v = self.midpoints(X)
         cols = (*xb.T, *v.T)
-        w = self.model.residual(*cols)
-        J = self.model.residual_jacobian(*cols)
+        n = self.n
+        wJ = self.model.residual_with_jacobian(*cols)
+        w, J = wJ[:, :n], wJ[:, n:].reshape(-1, n, 2 * n)
         dw = w * self.d
         gL = 2 * np.matmul(dw[:, None, :], J)[:, 0, :]
-        n = self.n
         gx, gv = gL[:, :n], gL[:, n:]
         half = 0.5 * self.dt[:, None] * gx
         g = np.zeros((self.N, n))
@@ -449,13 +451,15 @@ def newton_polish(
     A = disc.action(X)
     mu = 1.0 / max(s_reached, 1e-6)
     scale = max(1.0, float(np.max(np.abs(X))))
+    fresh = True
     for it in range(1, options.polish_max_iter + 1):
         check()
-        g, blocks = disc.gradient(X, with_hessian=True)
-        g = g.ravel() * free
+        if fresh:  # a rejected step leaves X, so its gradient and Hessian, as they were
+            g, blocks = disc.gradient(X, with_hessian=True)
+            g = g.ravel() * free
         step = -lu.solve(lu.factor_banded(disc.banded(blocks, mu * mass)), g)
         if not np.all(np.isfinite(step)):
-            mu = max(10 * mu, 1e-2)
+            mu, fresh = max(10 * mu, 1e-2), False
             continue
         X_new = X + step.reshape(X.shape)
         A_new = disc.action(X_new)
@@ -466,7 +470,8 @@ def newton_polish(
             rho = 1.0 if A_new <= A + 1e-10 * (1.0 + abs(A)) else -1.0  # round-off level
         else:
             rho = (A_new - A) / predicted
-        if rho > 0.1:
+        fresh = rho > 0.1
+        if fresh:
             X, A = X_new, A_new
             if np.max(np.abs(step)) < options.polish_tol * scale:
                 return X, it, True

@@ -56,8 +56,9 @@ class FlowModel:
     """The system the heat flow evolves (augmented for free terminal time), compiled.
 
     ``w(x, v)`` has its ``n_penalised`` complement components first, then the control
-    components; ``control_slice`` picks the original system's controls out of ``w`` (for free
-    terminal time these are ``a * u``).
+    components; ``residual_with_jacobian`` gives ``w`` and ``dw/d(x, v)`` from one call (they
+    share most subexpressions); ``control_slice`` picks the original system's controls out of
+    ``w`` (for free terminal time these are ``a * u``).
     """
 
     system: System
@@ -66,7 +67,7 @@ class FlowModel:
     n_penalised: int
     control_slice: slice
     residual: ArrayFunction
-    residual_jacobian: ArrayFunction
+    residual_with_jacobian: ArrayFunction
     residual_hessian: ArrayFunction
     fbar: ArrayFunction
     dynamics: Callable[..., list]
@@ -133,7 +134,7 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
         n_penalised=n_pen,
         control_slice=slice(n_pen, n_pen + m),
         residual=ArrayFunction(list(w), (dim,), z),
-        residual_jacobian=ArrayFunction(list(jac), (dim, 2 * dim), z),
+        residual_with_jacobian=ArrayFunction(list(w) + list(jac), (dim * (1 + 2 * dim),), z),
         residual_hessian=ArrayFunction(
             [e for H in hess for e in H], (dim, 2 * dim, 2 * dim), z
         ),

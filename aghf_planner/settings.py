@@ -33,7 +33,7 @@ class SolverSettings:
     polish_tol: float = 1e-8
     polish_max_iter: int = 50
     endpoint_tolerance: float = 0.1
-    substeps: int = 2
+    substeps: int = 1
     snapshots: int = 50
 
     def as_dict(self) -> dict[str, Any]:
