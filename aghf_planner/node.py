@@ -84,7 +84,7 @@ def _int_range(low: int, high: int) -> dict[str, Any]:
 
 
 _REQUEST = RequestDefaults()  # the core's solver defaults
-# name, default, description, descriptor extras. docs/node.md has the same table.
+# name, default, description, descriptor extras. The README has the same table.
 PARAMETERS = (
     ('default_penalty', _REQUEST.penalty,
      'Penalty of the AGHF metric on the uncontrolled directions, for requests with penalty 0',

@@ -5,7 +5,7 @@ A recording follows MCAP's ``ros2`` profile: ``cdr`` messages with ``ros2msg`` s
 ROS install. This module does not import rclpy or any ROS message package (it is part of the
 core); it needs the ``mcap`` and ``mcap-ros2-support`` packages (the ``mcap`` extra).
 
-Topics (see docs/recording.md):
+Topics (see the README, "Recording the heat flow"):
 
 =========================  ================================  ===========================
 topic                      type                              when

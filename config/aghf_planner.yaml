@@ -1,4 +1,4 @@
-# Parameters of the aghf_planner node, with their defaults (docs/node.md explains each).
+# Parameters of the aghf_planner node, with their defaults (README.md, "Parameters", explains each).
 # Use: aghf-planner-node --ros-args --params-file config/aghf_planner.yaml
 aghf_planner:
   ros__parameters:
