@@ -17,23 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .console import ArgumentParser, UsageError, console_main
 from .errors import ProblemError
 from .planner import PlanResult, Snapshot, plan
 from .problem import EXAMPLES, Problem, load_problem
 
 
-class _UsageError(Exception):
-    """A command-line argument is malformed (exit 2)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as for every bad input
-        raise _UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line of ``aghf-plan``."""
-    p = _Parser(
+    p = ArgumentParser(
         prog='aghf-plan',
         description='Plan a motion for an affine control system with the affine geometric '
                     'heat flow (AGHF).',
@@ -55,9 +47,9 @@ def _sweep_spec(text: str) -> np.ndarray:
         t1, t2, k = text.split(':')
         t1, t2, k = float(t1), float(t2), int(k)
     except ValueError:
-        raise _UsageError(f'--sweep-terminal-time: expected T1:T2:K, got {text!r}') from None
+        raise UsageError(f'--sweep-terminal-time: expected T1:T2:K, got {text!r}') from None
     if not (0 < t1 < t2 and np.isfinite(t2) and 2 <= k <= 200):
-        raise _UsageError('--sweep-terminal-time: need 0 < T1 < T2 and 2 <= K <= 200')
+        raise UsageError('--sweep-terminal-time: need 0 < T1 < T2 and 2 <= K <= 200')
     return np.linspace(t1, t2, k)
 
 
@@ -89,10 +81,10 @@ def run(argv: Sequence[str] | None = None) -> int:
     """The CLI's body; returns the exit code."""
     args = build_parser().parse_args(argv)
     if bool(args.problem) == bool(args.example):
-        raise _UsageError('give a problem file or --example NAME (one of the two)')
+        raise UsageError('give a problem file or --example NAME (one of the two)')
     sweep = _sweep_spec(args.sweep_terminal_time) if args.sweep_terminal_time else None
     if args.timeout is not None and not (args.timeout > 0 and np.isfinite(args.timeout)):
-        raise _UsageError('--timeout: must be a positive number of seconds')
+        raise UsageError('--timeout: must be a positive number of seconds')
     problem = load_problem(args.example or args.problem)
     snapshots: list[Snapshot] = []
     recorder = None
@@ -145,17 +137,7 @@ def run(argv: Sequence[str] | None = None) -> int:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point: one line and a non-zero exit on any error."""
-    try:
-        code = run(argv)
-    except (_UsageError, ProblemError) as exc:
-        print(f'aghf-plan: error: {exc}', file=sys.stderr)
-        code = 2
-    except OSError as exc:
-        print(f'aghf-plan: error: {exc.filename or ""}: {exc.strerror}', file=sys.stderr)
-        code = 2
-    except KeyboardInterrupt:
-        code = 130
-    sys.exit(code)
+    console_main('aghf-plan', run, argv, (ProblemError,))
 
 
 if __name__ == '__main__':

@@ -13,7 +13,6 @@ which the optional Newton polish solves to machine precision from the flowed cur
 
 from __future__ import annotations
 
-import enum
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 from .model import FlowModel
 from .settings import FlowForm, SolverSettings
+from .status import PlanStatus
 
 SnapshotCallback = Callable[[float, float, np.ndarray], None]
 CancelCheck = Callable[[], bool]
@@ -32,21 +32,11 @@ CancelCheck = Callable[[], bool]
 INTEGRATORS = {'BDF': BDF, 'Radau': Radau}  # the names of settings.INTEGRATOR_NAMES
 
 
-class FlowStatus(enum.IntEnum):
-    """How the flow ended: 0 settled, positive stopped early, negative failed."""
-
-    SETTLED = 0
-    MAX_S_REACHED = 1
-    CANCELLED = 2
-    TIMEOUT = 3
-    DIVERGED = -3
-
-
 @dataclass(frozen=True)
 class FlowResult:
     """The curve at the end of the flow, the action along it, and how it ended."""
 
-    status: FlowStatus
+    status: PlanStatus
     message: str
     curve: np.ndarray
     s_final: float
@@ -63,7 +53,7 @@ class FlowResult:
 class _Stop(Exception):
     """Raised inside the integrator's callbacks to end the flow with a status."""
 
-    def __init__(self, status: FlowStatus, message: str):
+    def __init__(self, status: PlanStatus, message: str):
         super().__init__(message)
         self.status = status
         self.message = message
@@ -295,18 +285,18 @@ def integrate_flow(
             X, s, settled = run.flow(X, s, tol)
             where = f'at s = {s:.3g}'
             if not options.polish:
-                status = FlowStatus.SETTLED if settled else FlowStatus.MAX_S_REACHED
+                status = PlanStatus.CONVERGED if settled else PlanStatus.MAX_S_REACHED
                 message = (f'the flow settled {where}' if settled else
                            f'reached s_max = {options.s_max:g} before settling')
                 break
             X, its, converged = newton_polish(disc, X, options, run.check, s)
             polish_iter += its
             if converged:
-                status = FlowStatus.SETTLED
+                status = PlanStatus.CONVERGED
                 message = f'the flow settled {where}; Newton polish: {polish_iter} iterations'
                 break
             if not settled:
-                status = FlowStatus.MAX_S_REACHED
+                status = PlanStatus.MAX_S_REACHED
                 message = (f'reached s_max = {options.s_max:g} and the Newton polish did not '
                            'converge: raise s_max or polish_max_iter')
                 break
@@ -315,7 +305,7 @@ def integrate_flow(
     except _Stop as stop:
         status, message, X = stop.status, stop.message, run.last
     except (np.linalg.LinAlgError, RuntimeError, ValueError) as exc:
-        status, message, X = FlowStatus.DIVERGED, f'the flow failed: {exc}', run.last
+        status, message, X = PlanStatus.DIVERGED, f'the flow failed: {exc}', run.last
     finite = bool(np.all(np.isfinite(X)))
     g = disc.gradient(X) if finite else np.full(X.shape, np.nan)
     residual = float(np.max(np.abs(g.ravel() * run.inv_mass), initial=0.0))
@@ -359,9 +349,9 @@ class _FlowRun:
     def check(self) -> None:
         """Raise :class:`_Stop` when the caller cancelled or the time limit ran out."""
         if self.should_stop is not None and self.should_stop():
-            raise _Stop(FlowStatus.CANCELLED, 'cancelled during the flow')
+            raise _Stop(PlanStatus.CANCELLED, 'cancelled during the flow')
         if self.deadline is not None and time.monotonic() > self.deadline:
-            raise _Stop(FlowStatus.TIMEOUT, 'the time limit ran out during the flow')
+            raise _Stop(PlanStatus.TIMEOUT, 'the time limit ran out during the flow')
 
     def fun(self, _s: float, y: np.ndarray) -> np.ndarray:
         """``X_s = -P M^{-1} grad A_h(X)``, flattened; zero on held entries."""
@@ -401,12 +391,12 @@ class _FlowRun:
             solver.step()
             self.steps += 1
             if solver.status == 'failed' or not np.all(np.isfinite(solver.y)):
-                raise _Stop(FlowStatus.DIVERGED, f'the flow diverged at s = {solver.t:.3g}: '
+                raise _Stop(PlanStatus.DIVERGED, f'the flow diverged at s = {solver.t:.3g}: '
                             'try a smaller penalty, another initial curve or terminal_time')
             X_new = solver.y.reshape(shape)
             a_new = disc.action(X_new)
             if not np.isfinite(a_new) or a_new > 1e12 * max(self.history[0][1], 1.0):
-                raise _Stop(FlowStatus.DIVERGED, f'the action blew up at s = {solver.t:.3g}: '
+                raise _Stop(PlanStatus.DIVERGED, f'the action blew up at s = {solver.t:.3g}: '
                             'try a smaller penalty, another initial curve or terminal_time')
             self.last = X_new.copy()
             self.history.append((solver.t, a_new))

@@ -6,7 +6,6 @@ with ``success``, ``status`` and ``message``; it never raises for bad input or a
 
 from __future__ import annotations
 
-import enum
 import logging
 import time
 from collections.abc import Callable, Mapping
@@ -17,37 +16,15 @@ import numpy as np
 
 from .errors import AghfError, ProblemError, SystemDefinitionError
 from .extraction import extract, true_time
-from .flow import CancelCheck, Discretization, FlowStatus, integrate_flow
+from .flow import CancelCheck, Discretization, integrate_flow
 from .model import FlowModel, flow_model
 from .problem import Problem, load_problem
+from .status import PlanStatus
 from .systems import complement_columns
 
 log = logging.getLogger(__name__)
 
 SINGULAR_CONDITION = 1e10
-
-
-class PlanStatus(enum.IntEnum):
-    """How a plan ended: 0 converged, positive stopped early, negative failed."""
-
-    CONVERGED = 0
-    MAX_S_REACHED = 1
-    CANCELLED = 2
-    TIMEOUT = 3
-    INVALID_PROBLEM = -1
-    INVALID_SYSTEM = -2
-    DIVERGED = -3
-    ENDPOINT_MISSED = -4
-    INTERNAL_ERROR = -5
-
-
-_FROM_FLOW = {
-    FlowStatus.SETTLED: PlanStatus.CONVERGED,
-    FlowStatus.MAX_S_REACHED: PlanStatus.MAX_S_REACHED,
-    FlowStatus.CANCELLED: PlanStatus.CANCELLED,
-    FlowStatus.TIMEOUT: PlanStatus.TIMEOUT,
-    FlowStatus.DIVERGED: PlanStatus.DIVERGED,
-}
 
 
 @dataclass(frozen=True)
@@ -239,7 +216,7 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
     flow = integrate_flow(disc, X0, settings, snapshot_s=schedule,
                           on_snapshot=snapshot if on_snapshot else None,
                           should_stop=should_stop, deadline=deadline)
-    status = _FROM_FLOW[flow.status]
+    status = flow.status
     common = dict(
         state_names=system.states,
         control_names=system.controls,

@@ -22,6 +22,17 @@ DPI = 100
 PLOT_NAMES = ('curve_evolution.png', 'controls.png', 'path.png', 'action.png')
 
 
+def _save(fig, path: Path, legend_ax=None) -> Path:
+    """Grid and legend on ``legend_ax`` (if given), lay out, write the PNG, free the figure."""
+    if legend_ax is not None:
+        legend_ax.grid(True, alpha=0.3)
+        legend_ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def _axes_states(names: Sequence[str]) -> list[int]:
     """Indices of up to three states to draw: x, y and a heading when present, else the first."""
     preferred = [n for n in ('x', 'y', 'theta', 'yaw', 'z') if n in names][:3]
@@ -61,10 +72,7 @@ def plot_curve_evolution(snapshots: Sequence[Snapshot], names: Sequence[str], pa
         ax.set_ylabel(names[idx[1]])
         ax.set_title(f's = {snap.s:.3g}   A = {snap.action:.4g}', fontsize=9)
     fig.suptitle('AGHF: the curve x(., s) as s grows')
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_controls(result: PlanResult, path: Path) -> Path:
@@ -75,12 +83,7 @@ def plot_controls(result: PlanResult, path: Path) -> Path:
     ax.set_xlabel('t (true time)')
     ax.set_ylabel('u(t)')
     ax.set_title(f'extracted control: T = {result.terminal_time:.4f}, E = {result.energy:.4f}')
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path, ax)
 
 
 def plot_path(result: PlanResult, final_curve: Snapshot | None, path: Path) -> Path:
@@ -104,12 +107,7 @@ def plot_path(result: PlanResult, final_curve: Snapshot | None, path: Path) -> P
                         lw=1, label=f'{name} (curve)')
         ax.set_xlabel('t (true time)')
     ax.set_title(f'integrated path (endpoint error {result.endpoint_error:.2e})')
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path, ax)
 
 
 def plot_action(history: np.ndarray, path: Path) -> Path:
@@ -122,10 +120,7 @@ def plot_action(history: np.ndarray, path: Path) -> Path:
     ax.set_ylabel('A(x(., s))')
     ax.set_title('action along the heat flow')
     ax.grid(True, which='both', alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_energy_sweep(times: Sequence[float], energies: Sequence[float], free_t: float | None,
@@ -138,12 +133,7 @@ def plot_energy_sweep(times: Sequence[float], energies: Sequence[float], free_t:
     ax.set_xlabel('T')
     ax.set_ylabel('E')
     ax.set_title('energy against terminal time')
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path, ax)
 
 
 def write_plots(result: PlanResult, snapshots: Sequence[Snapshot], out_dir: str | Path

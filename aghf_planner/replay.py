@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import os
 import sys
 import time
 from collections.abc import Iterable, Sequence
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from .console import ArgumentParser, UsageError, console_main
 from .planner import PlanResult, PlanStatus, Snapshot
 
 NS = 1_000_000_000
@@ -420,18 +420,9 @@ def publish(rec: Recording, topics: Sequence[str], *, rate: float = 1.0, wait: f
 
 # --- the command line ----------------------------------------------------------------------------
 
-class _UsageError(Exception):
-    """A command-line argument is malformed (exit 2)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        raise _UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line of ``aghf-replay``."""
-    p = _Parser(prog='aghf-replay',
+    p = ArgumentParser(prog='aghf-replay',
                 description='Summarise, plot or publish an AGHF flow recording (MCAP).')
     p.add_argument('file', help='the recording (.mcap), from aghf-plan --mcap or the node')
     p.add_argument('--plot', metavar='DIR', help='write the PNG figures of the plan into DIR')
@@ -464,11 +455,11 @@ def run(argv: Sequence[str] | None = None) -> int:
     """The CLI's body; returns the exit code."""
     args = build_parser().parse_args(argv)
     if not (args.rate > 0 and np.isfinite(args.rate)):
-        raise _UsageError('--rate: must be a positive number')
+        raise UsageError('--rate: must be a positive number')
     if not (args.wait >= 0 and np.isfinite(args.wait)):
-        raise _UsageError('--wait: must be a number of seconds, 0 or more')
+        raise UsageError('--wait: must be a number of seconds, 0 or more')
     if args.topics and not args.publish:
-        raise _UsageError('--topics: only with --publish')
+        raise UsageError('--topics: only with --publish')
     rec = read_recording(args.file)
     if not any(t.startswith(TOPIC_PREFIX) for t in rec.channels):
         raise ReplayError(f'{args.file}: no {TOPIC_PREFIX} topics: not a flow recording of '
@@ -489,21 +480,7 @@ def run(argv: Sequence[str] | None = None) -> int:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point: one line and exit 2 on any bad input."""
-    try:
-        code = run(argv)
-    except (_UsageError, ReplayError) as exc:
-        print(f'aghf-replay: error: {exc}', file=sys.stderr)
-        code = 2
-    except BrokenPipeError:  # the reader of stdout went away (aghf-replay F | head)
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        code = 1
-    except OSError as exc:
-        print(f'aghf-replay: error: {exc.filename or ""}: {exc.strerror or exc}',
-              file=sys.stderr)
-        code = 2
-    except KeyboardInterrupt:
-        code = 130
-    sys.exit(code)
+    console_main('aghf-replay', run, argv, (ReplayError,))
 
 
 if __name__ == '__main__':
