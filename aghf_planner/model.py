@@ -2,9 +2,11 @@
 
 The Lagrangian is a weighted sum of squares, ``L(x, v) = sum_i d_i w_i(x, v)**2`` with
 ``w = F_bar(x)^{-1} (v - h(x))`` and ``D = diag(d)``; that equals ``(v - h)^T G (v - h)`` with
-``G = F_bar^{-T} D F_bar^{-1}``. Keeping ``w`` (and not ``L``) symbolic makes the penalty a number
-instead of a symbol, so one compiled model serves every penalty, and its derivatives are cheap.
-For free terminal time the system is first augmented with ``(tau, a)`` as in the paper.
+``G = F_bar^{-T} D F_bar^{-1}``. Only ``h``, ``F_bar`` and their first and second derivatives are
+symbolic; ``F_bar^{-1}`` is applied numerically at every point (a symbolic inverse of a dense
+state-dependent ``F_bar`` grows without bound, and takes minutes for four states). The penalty
+stays a number, so one compiled model serves every penalty. For free terminal time the system is
+first augmented with ``(tau, a)`` as in the paper.
 """
 
 from __future__ import annotations
@@ -20,6 +22,10 @@ from .systems import System, complement_matrix
 
 TAU = 'tau'
 SCALE = 'a'
+# Internal symbols start with '__', which no user name may (expressions.check_names), so they
+# never collide with a system's states; the augmented states keep the names tau and a unless
+# the system has states of those names.
+_INTERNAL = '__aghf_'
 
 
 class ArrayFunction:
@@ -35,6 +41,7 @@ class ArrayFunction:
         self.shape = shape
         self.size = int(np.prod(shape))
         self._index = [i for i, _ in nonzero]
+        self.nonzero = bool(nonzero)
         self._fn = (
             sympy.lambdify(args, [e for _, e in nonzero], modules='numpy', cse=True)
             if nonzero
@@ -56,9 +63,11 @@ class FlowModel:
     """The system the heat flow evolves (augmented for free terminal time), compiled.
 
     ``w(x, v)`` has its ``n_penalised`` complement components first, then the control
-    components; ``residual_with_jacobian`` gives ``w`` and ``dw/d(x, v)`` from one call (they
-    share most subexpressions); ``control_slice`` picks the original system's controls out of
-    ``w`` (for free terminal time these are ``a * u``).
+    components; ``control_slice`` picks the original system's controls out of ``w`` (for free
+    terminal time these are ``a * u``). ``drift`` and ``fbar_terms`` are ``h``, ``F_bar`` and their
+    first and second derivatives in x (the derivative index last), compiled; ``closed_form``, when
+    ``F_bar`` is simple enough to invert symbolically, is ``w``, ``(w, dw/dz)`` and ``d2w/dz2``
+    compiled from that inverse (faster per call than the numeric path).
     """
 
     system: System
@@ -66,11 +75,10 @@ class FlowModel:
     names: tuple[str, ...]
     n_penalised: int
     control_slice: slice
-    residual: ArrayFunction
-    residual_with_jacobian: ArrayFunction
-    residual_hessian: ArrayFunction
-    fbar: ArrayFunction
+    drift: tuple[ArrayFunction, ArrayFunction, ArrayFunction]
+    fbar_terms: tuple[ArrayFunction, ArrayFunction, ArrayFunction]
     dynamics: Callable[..., list]
+    closed_form: tuple[ArrayFunction, ArrayFunction, ArrayFunction] | None = None
 
     @property
     def n(self) -> int:
@@ -86,6 +94,59 @@ class FlowModel:
     def scale_index(self) -> int | None:
         """Index of the time-scale state a, with d tau / dt = a**2 (free terminal time only)."""
         return self.n - 1 if self.free_terminal_time else None
+
+    def fbar(self, *x_columns: np.ndarray) -> np.ndarray:
+        """``F_bar`` at N points, (N, n, n)."""
+        return self.fbar_terms[0](*x_columns)
+
+    def residual(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``w = F_bar(x)^{-1} (v - h(x))`` at N points (rows of x and v), (N, n)."""
+        cols = tuple(x.T)
+        if self.closed_form is not None:
+            return self.closed_form[0](*cols, *v.T)
+        r = v - self.drift[0](*cols)
+        return np.linalg.solve(self.fbar_terms[0](*cols), r[:, :, None])[:, :, 0]
+
+    def residual_derivatives(self, x: np.ndarray, v: np.ndarray, order: int):
+        """``w``, ``dw/dz`` (N, n, 2n) and, for ``order`` 2, ``d2w/dz2`` (N, n, 2n, 2n).
+
+        z = (x, v). From ``F_bar w = v - h``: ``dw = F_bar^{-1} (d(v - h) - dF_bar w)``, and once
+        more for the second derivatives (zero in v twice, as w is affine in v). Terms whose
+        symbolic derivative is zero are skipped.
+        """
+        cols = tuple(x.T)
+        N, n = len(x), self.n
+        if self.closed_form is not None:
+            wJ = self.closed_form[1](*cols, *v.T)
+            S = self.closed_form[2](*cols, *v.T) if order >= 2 else None
+            return wJ[:, :n], wJ[:, n:].reshape(N, n, 2 * n), S
+        h, dh, d2h = self.drift
+        F, dF, d2F = self.fbar_terms
+        Finv = np.linalg.inv(F(*cols))
+        w = np.matmul(Finv, (v - h(*cols))[:, :, None])[:, :, 0]
+        # dw/dx_k = F^-1 (-dh/dx_k - dF/dx_k w);  dw/dv = F^-1
+        rhs = -dh(*cols)
+        dFb = dF(*cols) if dF.nonzero else None  # (N, i, m, k)
+        if dFb is not None:
+            rhs -= np.matmul(dFb.transpose(0, 1, 3, 2), w[:, None, :, None])[..., 0]
+        Jx = np.matmul(Finv, rhs)
+        J = np.concatenate([Jx, Finv], axis=2)
+        if order < 2:
+            return w, J, None
+        S = np.zeros((N, n, 2 * n, 2 * n))
+        rhs2 = -d2h(*cols) if d2h.nonzero else np.zeros((N, n, n, n))
+        if d2F.nonzero:  # - d2F/dx_j dx_k w
+            rhs2 -= np.matmul(d2F(*cols).transpose(0, 1, 3, 4, 2),
+                              w[:, None, None, :, None])[..., 0]
+        if dFb is not None:  # - dF/dx_j dw/dx_k - dF/dx_k dw/dx_j
+            T = np.matmul(dFb.transpose(0, 3, 1, 2), Jx[:, None]).transpose(0, 2, 1, 3)
+            rhs2 -= T + T.transpose(0, 1, 3, 2)
+            # d2w/dx_j dv_k = -F^-1 dF/dx_j F^-1
+            Sxv = -np.matmul(np.matmul(Finv[:, None], dFb.transpose(0, 3, 1, 2)), Finv[:, None])
+            S[:, :, :n, n:] = Sxv.transpose(0, 2, 1, 3)
+            S[:, :, n:, :n] = Sxv.transpose(0, 2, 3, 1)
+        S[:, :, :n, :n] = np.matmul(Finv, rhs2.reshape(N, n, n * n)).reshape(N, n, n, n)
+        return w, J, S
 
     def weights(self, penalty: float) -> np.ndarray:
         """The diagonal of D: the penalty on the complement directions, one on the controls."""
@@ -107,9 +168,10 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
     n, m = system.n, system.m
     names = system.states
     if free_terminal_time:
-        tau, a = sympy.Symbol(TAU, real=True), sympy.Symbol(SCALE, real=True)
+        tau = sympy.Symbol(f'{_INTERNAL}tau', real=True)
+        a = sympy.Symbol(f'{_INTERNAL}a', real=True)
         x += [tau, a]
-        names = (*names, TAU, SCALE)
+        names = (*names, *(nm if nm not in names else f'{nm}_aug' for nm in (TAU, SCALE)))
         h = sympy.Matrix.vstack(h * a**2, sympy.Matrix([a**2, 0]))
         F = sympy.diag(F * a, sympy.Matrix([[1]]))
         F = sympy.Matrix.vstack(F[:n, :], sympy.zeros(1, m + 1), F[n:, :])
@@ -118,14 +180,8 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
             sympy.Matrix([[0] * (n - m) + [1], [0] * (n - m + 1)]),
         )
     fbar = sympy.Matrix.hstack(Fc, F)
-    dim = len(x)
-    v = [sympy.Symbol(f'_v{i}', real=True) for i in range(dim)]
-    z = x + v
-    w = fbar.inv(method='LU') * (sympy.Matrix(v) - h)
-    jac = w.jacobian(z)
-    hess = [jac[i, :].jacobian(z) for i in range(dim)]
     n_pen = Fc.shape[1]
-    u = list(sympy.symbols(f'_u0:{m}', real=True))
+    u = [sympy.Symbol(f'{_INTERNAL}u{i}', real=True) for i in range(m)]
     f_true = sympy.Matrix(system.drift) + sympy.Matrix(system.inputs) * sympy.Matrix(u)
     return FlowModel(
         system=system,
@@ -133,12 +189,46 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
         names=names,
         n_penalised=n_pen,
         control_slice=slice(n_pen, n_pen + m),
-        residual=ArrayFunction(list(w), (dim,), z),
-        residual_with_jacobian=ArrayFunction(list(w) + list(jac), (dim * (1 + 2 * dim),), z),
-        residual_hessian=ArrayFunction(
-            [e for H in hess for e in H], (dim, 2 * dim, 2 * dim), z
-        ),
-        fbar=ArrayFunction(list(fbar), (dim, dim), x),
+        drift=_with_derivatives(list(h), (len(x),), x),
+        fbar_terms=_with_derivatives(list(fbar), fbar.shape, x),
+        closed_form=_closed_form(fbar, h, x),
         dynamics=sympy.lambdify([list(system.symbols), u], list(f_true),
                                 modules=['math', 'numpy']),
+    )
+
+
+SYMBOLIC_INVERSE_ENTRIES = 1
+"""F_bar is inverted symbolically when at most this many entries per row, on average, depend
+on the state (constant F_bar, or the free-time augmentation's column F a): beyond that the
+inverse's expressions grow too fast."""
+
+
+def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
+    """``w``, ``(w, dw/dz)`` and ``d2w/dz2`` from the symbolic inverse, or None (see above)."""
+    dim = len(x)
+    varying = sum(1 for e in fbar if e.free_symbols)
+    if varying > SYMBOLIC_INVERSE_ENTRIES * dim:
+        return None
+    v = [sympy.Symbol(f'{_INTERNAL}v{i}', real=True) for i in range(dim)]
+    z = x + v
+    w = fbar.inv(method='LU') * (sympy.Matrix(v) - h)
+    jac = w.jacobian(z)
+    hess = [jac[i, :].jacobian(z) for i in range(dim)]
+    return (
+        ArrayFunction(list(w), (dim,), z),
+        ArrayFunction(list(w) + list(jac), (dim * (1 + 2 * dim),), z),
+        ArrayFunction([e for H in hess for e in H], (dim, 2 * dim, 2 * dim), z),
+    )
+
+
+def _with_derivatives(entries: list[sympy.Expr], shape: tuple[int, ...], x: list[sympy.Symbol]
+                      ) -> tuple[ArrayFunction, ArrayFunction, ArrayFunction]:
+    """Entries (a flattened array of ``shape``) and their first and second derivatives in x."""
+    d1 = [[sympy.diff(e, xi) for xi in x] for e in entries]
+    d2 = [[[sympy.diff(e1, xj) for xj in x] for e1 in row] for row in d1]
+    dim = len(x)
+    return (
+        ArrayFunction(entries, shape, x),
+        ArrayFunction([e for row in d1 for e in row], (*shape, dim), x),
+        ArrayFunction([e for row in d2 for r1 in row for e in r1], (*shape, dim, dim), x),
     )

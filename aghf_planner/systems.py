@@ -265,15 +265,20 @@ def _inputs_function(system: System):
 
 
 def complement_matrix(system: System, columns: tuple[int, ...]) -> sympy.Matrix:
-    """F_c (n x (n-m)): the user's, or the chosen unit vectors projected off span F(x).
+    """F_c (n x (n-m)): the user's, or built from the chosen unit vectors (step S1).
 
-    The projections are orthogonalised by Gram-Schmidt without normalisation, so the entries
-    stay rational in x and bounded by one.
+    For a constant F, the unit vectors projected off span F and orthogonalised by Gram-Schmidt
+    (an orthogonal complement, constant). For a state-dependent F, the unit vectors themselves:
+    constant and bounded, and [F_c | F] is invertible wherever F's other rows are, which the
+    planner checks along the curve; an orthogonal complement would be rational in x and make
+    the symbolic derivation grow without bound.
     """
     if system.complement is not None:
         return sympy.Matrix(system.complement)
     n = system.n
     F = sympy.Matrix(system.inputs)
+    if F.free_symbols:  # the unit vectors themselves: constant, and F_bar stays simple
+        return sympy.Matrix.hstack(*(sympy.eye(n)[:, i] for i in columns))
     P = sympy.eye(n) - F * (F.T * F).inv() * F.T
     cols: list[sympy.Matrix] = []
     for i in columns:

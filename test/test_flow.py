@@ -1,5 +1,7 @@
 """The discretisation's derivatives against finite differences, and flow invariants."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -89,3 +91,27 @@ def test_flow_direction_decreases_the_action(form):
     f = -np.matmul(R, g[:, :, None])[:, :, 0]
     assert np.all(f[disc.fixed] == 0)
     assert np.sum(g * f) < 0
+
+
+DENSE = {'states': ['p', 'q', 'r', 's'], 'controls': ['u'],
+         'drift': ['sin(q)', 'cos(r)*p', 's*p', 'sin(p*q)'],
+         'inputs': [['1 + sin(p)/10'], ['cos(q)'], ['1/2'], ['1 + r**2']]}
+
+
+@pytest.mark.parametrize('spec,ftt', [('unicycle', True), ('kinematic_car', False),
+                                      (DENSE, True), (DENSE, False)])
+def test_numeric_inverse_matches_the_closed_form(spec, ftt):
+    # F_bar^{-1} is applied numerically where a symbolic inverse would grow too large; both
+    # paths must give the same w and derivatives.
+    system = get_system(spec)
+    model = flow_model(system, ftt, complement_columns(system, np.zeros(system.n)))
+    assert model.closed_form is not None
+    numeric = replace(model, closed_form=None)
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((7, model.n)) * 0.4
+    if ftt:
+        x[:, model.scale_index] += 1.0
+    v = rng.standard_normal((7, model.n))
+    for a, b in zip(model.residual_derivatives(x, v, 2), numeric.residual_derivatives(x, v, 2)):
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-9)
+    assert np.allclose(model.residual(x, v), numeric.residual(x, v))

@@ -214,3 +214,29 @@ def test_second_plan_of_a_system_reuses_the_derivation():
     before = flow_model.cache_info().hits
     ap.plan('parallel_parking', grid_points=20)
     assert flow_model.cache_info().hits == before + 1
+
+
+@pytest.mark.parametrize('names', [['a', 'tau'], ['_v0', '_u0'], ['x', 'y']])
+def test_state_names_never_collide_with_internal_symbols(names):
+    system = {'states': names, 'controls': ['u'], 'drift': [names[1], 0],
+              'inputs': [[0], [1]]}
+    r = ap.plan({'system': system, 'start': [0, 0], 'goal': [1, 0], 'terminal_time': 1.5,
+                 'free_terminal_time': True})
+    assert r.success, r.message
+    assert r.state_names == tuple(names)
+    assert len(set(r.curve_names)) == 4
+
+
+def test_a_dense_state_dependent_system_derives_quickly():
+    # F depends on the state in every row: an orthogonal complement (and a symbolic inverse of
+    # F_bar) would take minutes to derive; the unit-vector complement and the numeric inverse
+    # keep it well under a second.
+    system = {'states': ['p', 'q', 'r', 's'], 'controls': ['u'],
+              'drift': ['sin(q)', 'cos(r)*p', 's*p', 'sin(p*q)'],
+              'inputs': [['1 + sin(p)/10'], ['cos(q)'], ['1/2'], ['1 + r**2']]}
+    problem = ap.load_problem({'system': system, 'start': [0, 0, 0, 0],
+                               'goal': [0.3, 0.1, 0.1, 0.2], 'terminal_time': 1.5,
+                               'free_terminal_time': True})
+    r = ap.plan(problem, timeout=60)
+    assert r.status not in (ap.PlanStatus.TIMEOUT, ap.PlanStatus.INTERNAL_ERROR), r.message
+    assert r.solve_seconds < 30  # a bound on a hang, not a speed test
