@@ -3,7 +3,10 @@
 The text comes from a user's YAML file and is untrusted. It is never given to eval, exec, sympify
 or parse_expr (all of which run Python); :func:`ast.parse` only parses it, and the tree is walked
 against an explicit whitelist while the sympy objects are built here. Length, node-count, depth,
-call-nesting and constant-size limits keep every parse fast and memory bounded.
+call-nesting and constant-size limits, and building with real symbols (sympy's questions about
+expressions in symbols of unknown realness can take seconds), keep every parse fast and memory
+bounded. The result is finite and real: constants that are not (``1/0``, ``log(0)``,
+``asin(2)``) are rejected, and functions of constants are folded to Floats.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ __all__ = [
     'CONSTANTS',
     'MAX_CALL_DEPTH',
     'MAX_EXACT_BITS',
+    'MAX_FLOAT_EXPONENT',
     'MAX_LITERAL_DIGITS',
     'RESERVED_NAMES',
     'check_names',
@@ -81,8 +85,8 @@ MAX_FLOAT_EXPONENT = 1024
 """A floating-point constant must stay below 2**MAX_FLOAT_EXPONENT, the range of a double."""
 
 MAX_CALL_DEPTH = 4
-"""Function calls may be nested at most this deep: sympy's evaluation of nested functions (tanh,
-cosh, abs, ...) of symbols without assumptions costs time exponential in the nesting."""
+"""Function calls may be nested at most this deep: sympy's work on nested functions (evaluating,
+differentiating, asking whether tanh(tanh(...)) is real) grows exponentially with the nesting."""
 
 _SEGMENT_CHARS = 40
 _NON_FINITE = frozenset({sympy.zoo, sympy.oo, -sympy.oo, sympy.nan})
@@ -122,8 +126,8 @@ def check_names(names: Iterable[str], where: str) -> None:
     seen: set[str] = set()
     for name in names:
         if not isinstance(name, str):
-            raise SystemDefinitionError(
-                f'{where}: name {_quote(repr(name))} is a {type(name).__name__}, not a string')
+            raise SystemDefinitionError(f'{where}: name {_quote(repr(name))} is not a string '
+                                        f'(it is a {type(name).__name__})')
         shown = _quote(name)
         if not name.isidentifier():
             raise SystemDefinitionError(f'{where}: name {shown} is not a valid identifier')
@@ -189,14 +193,53 @@ def parse_expression(
         raise UnsafeExpressionError(f'{where}: expression cannot be parsed: '
                                     f'{_one_line(str(exc))}') from None
     _check_size(tree, where, max_nodes, max_depth)
-    builder = _Builder(body, symbols, values, where, line_shift, col_shift)
+    stand_ins = _real_stand_ins(symbols)
+    builder = _Builder(body, {name: stand_ins.get(sym, sym) for name, sym in symbols.items()},
+                       values, where, line_shift, col_shift)
     try:
         result = builder.build(tree.body)
+        builder.check_final(result)
+        if stand_ins:
+            result = _restore(result, {real: sym for sym, real in stand_ins.items()}, {})
     except (RecursionError, MemoryError):
         raise UnsafeExpressionError(
             f'{where}: expression is too complex to evaluate') from None
-    builder.check_final(result)
     return result
+
+
+def _real_stand_ins(symbols: Mapping[str, sympy.Symbol]) -> dict[sympy.Symbol, sympy.Symbol]:
+    """Real symbols to build with in place of the given ones that are not known to be real.
+
+    States and inputs are real. For symbols without that assumption sympy answers questions like
+    "is cosh(u**3 + v) real?" by expanding real and imaginary parts, which can take seconds; with
+    real symbols they are answered at once. The result is mapped back to the given symbols.
+    """
+    originals = set(symbols.values())
+    if len({sym.name for sym in originals}) != len(originals):
+        return {}  # two symbols share a name: a stand-in could not tell them apart
+    return {sym: sympy.Symbol(sym.name, real=True) for sym in originals if not sym.is_real}
+
+
+def _restore(expr: sympy.Basic, mapping: Mapping[sympy.Basic, sympy.Basic],
+             memo: dict[sympy.Basic, sympy.Basic]) -> sympy.Basic:
+    """Replace the stand-in symbols without re-evaluating: the structure is already canonical
+    (arguments sort by symbol name either way), and re-evaluation is what the stand-ins avoid."""
+    if expr in mapping:
+        return mapping[expr]
+    if not expr.args:
+        return expr
+    done = memo.get(expr)
+    if done is None:
+        args = [_restore(arg, mapping, memo) for arg in expr.args]
+        if args == list(expr.args):
+            done = expr
+        else:
+            try:
+                done = expr.func(*args, evaluate=False)
+            except TypeError:  # a class without an evaluate option
+                done = expr.func(*args)
+        memo[expr] = done
+    return done
 
 
 def _checked_text(text: str, where: str, max_length: int) -> tuple[str, int, int]:
@@ -250,6 +293,10 @@ def _syntax_error(exc: SyntaxError, body: str, line_shift: int, col_shift: int) 
 
 
 def _parameter_value(name: str, value: object, where: str) -> sympy.Expr:
+    """A parameter's value as a sympy number: a finite int or float, not a bool or a string."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SystemDefinitionError(f'{where}: parameter {_quote(name)} must be a number, got '
+                                    f'{type(value).__name__}')
     try:
         return _number_value(value, where)
     except UnsafeExpressionError as exc:
@@ -329,6 +376,7 @@ class _Builder:
         self._call_depth = 0
         self._checked: set[sympy.Basic] = set()
         self._nestings: dict[sympy.Basic, int] = {}
+        self._symbol_frees: dict[sympy.Basic, bool] = {}
 
     # Messages -------------------------------------------------------------------------------
 
@@ -443,6 +491,9 @@ class _Builder:
         return self._power(node, left, right)
 
     def _multiply(self, node: ast.AST, left: sympy.Expr, right: sympy.Expr) -> sympy.Expr:
+        if (left.is_Number and left.is_zero) or (right.is_Number and right.is_zero):
+            # Both factors are finite (checked); sympy would query is_finite on the other one.
+            return sympy.S.Zero
         # sympy's Mul re-evaluates every power among the factors (exp(a) included) and merges
         # powers of a common base; with a function application inside a base's argument or an
         # exponent that costs as much as evaluating a nested call, so such products are left
@@ -488,10 +539,18 @@ class _Builder:
         if exponent is sympy.S.One:
             return base
         if self._nesting(base) <= 1 and self._nesting(exponent) == 0:
-            return self._checked_result(node, lambda: base**exponent)
+            return self._checked_result(node, lambda: base**exponent, numeric=True)
+        if base.is_Pow and exponent.is_Integer:
+            # (b**e)**n is b**(e*n) for an integer n. Merging also keeps sympy's code printer
+            # right: it prints Mul(c, Pow(Pow(b, -1), -1)) as c/1/b.
+            base, exponent = base.base, base.exp * exponent
+            if exponent is sympy.S.One:
+                return base
         if base is sympy.E:
-            return self._checked_result(node, lambda: sympy.exp(exponent, evaluate=False))
-        return self._checked_result(node, lambda: sympy.Pow(base, exponent, evaluate=False))
+            return self._checked_result(
+                node, lambda: sympy.exp(exponent, evaluate=False), numeric=True)
+        return self._checked_result(
+            node, lambda: sympy.Pow(base, exponent, evaluate=False), numeric=True)
 
     def _call(self, node: ast.Call) -> sympy.Expr:
         func = node.func
@@ -548,7 +607,12 @@ class _Builder:
         # sympy's evaluation queries their assumptions, which costs time exponential in the
         # nesting for symbols without assumptions (tanh(tanh(tanh(x)))).
         evaluate = not any(self._nesting(arg) for arg in args)
-        return self._checked_result(node, lambda: function(*args, evaluate=evaluate))
+        if function in (sympy.Min, sympy.Max):
+            # Comparing symbolic arguments is quadratic in their number and asks sympy's
+            # assumptions about every difference; it gains nothing a planner needs.
+            evaluate = all(arg.is_Number for arg in args)
+        return self._checked_result(
+            node, lambda: function(*args, evaluate=evaluate), numeric=True)
 
     def _nesting(self, expr: sympy.Basic) -> int:
         """How deeply function applications nest in ``expr`` (memoised over shared subtrees)."""
@@ -561,13 +625,19 @@ class _Builder:
 
     # Checking -------------------------------------------------------------------------------
 
-    def _checked_result(self, node: ast.AST, make: Callable[[], sympy.Expr]) -> sympy.Expr:
-        """Run one sympy construction step and check the parts of the result that are new."""
+    def _checked_result(self, node: ast.AST, make: Callable[[], sympy.Expr],
+                        numeric: bool = False) -> sympy.Expr:
+        """Run one sympy construction step and check the parts of the result that are new.
+
+        With ``numeric``, a symbol-free result is also checked numerically (see _folded): a
+        power or function can make a complex or overflowing value out of real operands, while
+        sums and products of checked real constants stay real.
+        """
         try:
             result = make()
-        except (ArithmeticError, ValueError, TypeError) as exc:
+        except Exception as exc:  # whatever sympy raises, the text is at fault
             raise self._fail(f'{self._segment(node)} {self._at(node)} cannot be evaluated: '
-                             f'{_quote(str(exc))}') from None
+                             f'{_quote(str(exc) or type(exc).__name__)}') from None
         if not isinstance(result, sympy.Expr):
             raise self._fail(f'{self._segment(node)} {self._at(node)} is not a number-valued '
                              f'expression')
@@ -580,9 +650,9 @@ class _Builder:
             if expr in _NON_FINITE:
                 raise self._fail(f'{self._segment(node)} {self._at(node)} is not finite (it '
                                  f'evaluates to {expr})')
-            if expr is sympy.I:
-                raise self._fail(f'{self._segment(node)} {self._at(node)} is not real (it '
-                                 f'involves the imaginary unit I)')
+            if expr is sympy.I or (expr.is_Pow and expr.base.is_Number and expr.base.is_negative
+                                   and expr.exp.is_Number and not expr.exp.is_Integer):
+                raise self._fail(f'{self._segment(node)} {self._at(node)} is not real')
             if expr.is_Rational:
                 if _exact_bits(expr) > MAX_EXACT_BITS:
                     raise self._fail(f'{self._segment(node)} {self._at(node)} gives an exact '
@@ -593,7 +663,46 @@ class _Builder:
                                      f'too large for a double')
             else:
                 stack.extend(expr.args)
-        return result
+        if (not numeric or result.is_Number or result in CONSTANTS.values()
+                or not self._symbol_free(result)):
+            return result
+        return self._folded(node, result)
+
+    def _folded(self, node: ast.AST, constant: sympy.Expr) -> sympy.Expr:
+        """Check a symbol-free result numerically; a function application becomes a Float.
+
+        sympy decides the sign or zero-ness of constants like ``asin(10)`` (complex) or
+        ``log(1) * x`` by numerical evaluation at ever higher precision, which can take minutes;
+        folding applications to Floats once keeps every later query cheap.
+        """
+        try:
+            value = constant.evalf(15, maxn=60)
+            real, imaginary = value.as_real_imag() if value.is_number else (value, None)
+        except Exception:  # an evaluation failure is reported below
+            value = real = imaginary = None
+        if value is not None and not value.is_Number and real.is_Number and imaginary.is_Number:
+            if abs(imaginary) > 1e-12 * max(1, abs(real)):
+                raise self._fail(f'{self._segment(node)} {self._at(node)} is not real')
+            value = real  # rounding in a complex intermediate of a real value
+        if value is None or not value.is_Number or value in _NON_FINITE:
+            raise self._fail(f'{self._segment(node)} {self._at(node)} does not evaluate to a '
+                             f'finite number')
+        if value.is_Float and _log2_abs(value) > MAX_FLOAT_EXPONENT:
+            raise self._fail(f'{self._segment(node)} {self._at(node)} gives a number too large '
+                             f'for a double')
+        if self._nesting(constant) == 0:
+            return constant
+        folded = sympy.Float(value, 15)
+        self._checked.add(folded)
+        return folded
+
+    def _symbol_free(self, expr: sympy.Basic) -> bool:
+        """Whether ``expr`` contains no symbol (memoised over shared subtrees)."""
+        known = self._symbol_frees.get(expr)
+        if known is None:
+            known = not expr.is_Symbol and all(self._symbol_free(arg) for arg in expr.args)
+            self._symbol_frees[expr] = known
+        return known
 
     def check_final(self, result: sympy.Expr) -> None:
         """Backstop for the per-step checks: the whole result is finite and real."""
