@@ -111,7 +111,7 @@ class Discretization:
     def residual(self, X: np.ndarray) -> np.ndarray:
         """``w`` on every interval, shape (N-1, n)."""
         xb, v = self.midpoints(X)
-        return self.model.residual(*xb.T, *v.T)
+        return self.model.residual(xb, v)
 
     def action(self, X: np.ndarray) -> float:
         """The discrete action ``A_h(X)``."""
@@ -125,10 +125,8 @@ class Discretization:
         interval k: the Hessian is block tridiagonal.
         """
         xb, v = self.midpoints(X)
-        cols = (*xb.T, *v.T)
         n = self.n
-        wJ = self.model.residual_with_jacobian(*cols)
-        w, J = wJ[:, :n], wJ[:, n:].reshape(-1, n, 2 * n)
+        w, J, S = self.model.residual_derivatives(xb, v, 2 if with_hessian else 1)
         dw = w * self.d
         gL = 2 * np.matmul(dw[:, None, :], J)[:, 0, :]
         gx, gv = gL[:, :n], gL[:, n:]
@@ -138,7 +136,6 @@ class Discretization:
         g[1:] += half + gv
         if not with_hessian:
             return g
-        S = self.model.residual_hessian(*cols)
         HL = 2 * (np.matmul(J.transpose(0, 2, 1) * self.d, J)
                   + np.einsum('ki,kiab->kab', dw, S))
         Hxx, Hxv = HL[:, :n, :n], HL[:, :n, n:]
