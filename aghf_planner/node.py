@@ -5,10 +5,12 @@
 - on every successful plan, ``~/path`` (nav_msgs/Path) and ``~/control_trajectory``
   (aghf_interfaces/msg/ControlTrajectory), reliable and transient local, depth 1.
 
-The solve runs in one worker thread off the executor's threads, so the node keeps answering while
-it plans; a request that finds the planner busy is answered BUSY at once (``busy_policy:
-reject``) or waits in a bounded queue (``queue``). Requests become problems, and results
-answers, only through :mod:`msg_adapters`.
+The solve runs off the executor's threads: one worker thread takes the requests in turn and hands
+each to the solver process (:mod:`aghf_planner.solver_process`), so the node keeps answering while
+it plans, and a plan that overruns its time limit or ignores a cancel (in a step the core cannot
+interrupt) is killed with its process instead of keeping the node busy. A request that finds the
+planner busy is answered BUSY at once (``busy_policy: reject``) or waits in a bounded queue
+(``queue``). Requests become problems, and results answers, only through :mod:`msg_adapters`.
 
 Run: ``aghf-planner-node`` or ``python -m aghf_planner.node [--ros-args -p name:=value ...]``.
 """
@@ -46,8 +48,9 @@ from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.msg import ControlTrajectory
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
-from aghf_planner.planner import PlanResult, Snapshot, plan
+from aghf_planner.planner import PlanResult, Snapshot
 from aghf_planner.problem import Limits
+from aghf_planner.solver_process import SolverProcess
 from msg_adapters import (
     ErrorCode,
     PlanJob,
@@ -176,6 +179,7 @@ class PlannerNode(Node):
         self._stopping = threading.Event()
         self._admission = Admission()
         self._solver = ThreadPoolExecutor(max_workers=1, thread_name_prefix='aghf_solver')
+        self._process = SolverProcess(log=self.get_logger().info)
         self._path_pub = self.create_publisher(PathMsg, '~/path', LATCHED)
         self._trajectory_pub = self.create_publisher(
             ControlTrajectory, '~/control_trajectory', LATCHED
@@ -350,8 +354,8 @@ class PlannerNode(Node):
             )
 
         wants_snapshots = recorder is not None or goal_handle is not None
-        result = plan(job.problem, on_snapshot=on_snapshot if wants_snapshots else None,
-                      should_stop=should_stop, timeout=job.timeout)
+        result = self._process.plan(job.problem, timeout=job.timeout, should_stop=should_stop,
+                                    on_snapshot=on_snapshot if wants_snapshots else None)
         if recorder is not None:
             try:
                 recorder.finish(result)
@@ -394,12 +398,14 @@ class PlannerNode(Node):
 
     # --- shutdown ------------------------------------------------------------------------------
     def stop(self) -> None:
-        """Stop the running plan (it polls the stop flag) and drop the queued ones; idempotent.
+        """Stop the running plan (it polls the stop flag, or its process is killed after a grace)
+        and drop the queued ones, then end the solver process; idempotent.
 
         Waiting callbacks then answer (CANCELLED), so an executor can shut down without hanging.
         """
         self._stopping.set()
         self._solver.shutdown(wait=True, cancel_futures=True)
+        self._process.close()
 
     def destroy_node(self) -> None:
         self.stop()
