@@ -179,6 +179,7 @@ class PlannerNode(Node):
         self._stopping = threading.Event()
         self._admission = Admission()
         self._solver = ThreadPoolExecutor(max_workers=1, thread_name_prefix='aghf_solver')
+        self._solver.submit(lambda: None)  # its thread now, not at the first plan: see main()
         self._process = SolverProcess(log=self.get_logger().info)
         self._path_pub = self.create_publisher(PathMsg, '~/path', LATCHED)
         self._trajectory_pub = self.create_publisher(
@@ -280,6 +281,9 @@ class PlannerNode(Node):
                     settings.capacity)
                 if not held:
                     return fill_error(answer, ErrorCode.BUSY, self._busy_message(settings))
+            self.get_logger().info(
+                f'{kind} {job.problem.system.name} admitted: {job.problem.solver.grid_points} '
+                f'grid points, timeout {job.timeout:g} s')
             outcome = self._solver.submit(self._solve, job, settings, goal_handle, t0).result()
             return self._answer(answer, job, outcome, kind)
         except CancelledError:  # still queued when the node shut down
@@ -413,6 +417,25 @@ class PlannerNode(Node):
         super().destroy_node()
 
 
+def start_all_threads(executor: MultiThreadedExecutor, count: int) -> None:
+    """Start the executor's ``count`` worker threads now.
+
+    rclpy's pool starts a thread whenever none is idle, up to ``count``, and never ends one, so
+    the node's thread count would creep up with the concurrency it has seen. Started up front, the
+    count is constant from the start: growth is a leak. (Uses the pool's private attribute; with
+    another rclpy, nothing is done.)
+    """
+    pool = getattr(executor, '_executor', None)
+    if not isinstance(pool, ThreadPoolExecutor):
+        return
+    barrier = threading.Barrier(count)  # each task waits for all: no thread is idle until then
+    for future in [pool.submit(barrier.wait, 10.0) for _ in range(count)]:
+        try:
+            future.result(timeout=15.0)
+        except (threading.BrokenBarrierError, TimeoutError):
+            pass
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``aghf-planner-node``: spin the node on a MultiThreadedExecutor.
 
@@ -429,6 +452,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = PlannerNode()
         executor = MultiThreadedExecutor(num_threads=node.executor_threads)
+        start_all_threads(executor, node.executor_threads)
         executor.add_node(node)
         while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=SPIN_PERIOD)
