@@ -16,12 +16,14 @@ from .request import (
     request_from_mapping,
 )
 from .result import (
+    MAX_MESSAGE_CHARS,
     arrays_from_path,
     arrays_from_trajectory,
     duration_seconds,
     feedback_from_snapshot,
     fill_answer,
     fill_error,
+    one_line,
     path_from_result,
     quaternion_yaw,
     trajectory_from_result,
@@ -32,7 +34,8 @@ __all__ = [
     'ErrorCode', 'error_code_for', 'error_name',
     'WIRE_SOLVER_KEYS', 'PlanJob', 'RequestDefaults', 'job_from_request', 'problem_mapping',
     'request_from_mapping',
-    'arrays_from_path', 'arrays_from_trajectory', 'duration_seconds', 'feedback_from_snapshot',
-    'fill_answer', 'fill_error', 'path_from_result', 'quaternion_yaw', 'trajectory_from_result',
-    'yaw_quaternion',
+    'MAX_MESSAGE_CHARS', 'arrays_from_path', 'arrays_from_trajectory', 'duration_seconds',
+    'feedback_from_snapshot',
+    'fill_answer', 'fill_error', 'one_line', 'path_from_result', 'quaternion_yaw',
+    'trajectory_from_result', 'yaw_quaternion',
 ]

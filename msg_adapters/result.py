@@ -22,6 +22,15 @@ from aghf_planner.planner import PlanResult, Snapshot
 from .errors import ErrorCode, error_code_for
 
 NS = 1_000_000_000
+MAX_MESSAGE_CHARS = 1000
+"""error_msg is one line of at most this many characters, whatever the input echoed in it."""
+
+
+def one_line(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
+    """``text`` on one line (runs of whitespace, newlines included, become one space) and cut to
+    ``limit`` characters: messages echo input (a key, a system name) that can hold anything."""
+    text = ' '.join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def _time_ns(stamp: Time) -> int:
@@ -103,12 +112,12 @@ def fill_answer(answer: Any, result: PlanResult, *, pose_map: Mapping[str, str],
     """Fill a Response or Result from a plan: error code, message, path, controls, numbers.
 
     ``error_msg`` is empty for a converged plan; otherwise the core's message. Warnings (a
-    recording that failed, say) are appended to it, ``; ``-separated.
+    recording that failed, say) are appended to it, ``; ``-separated; see :func:`one_line`.
     """
     code = error_code_for(result.status)
     notes = [] if result.status == 0 else [result.message]
     answer.error_code = int(code)
-    answer.error_msg = '; '.join([*notes, *warnings])
+    answer.error_msg = one_line('; '.join([*notes, *warnings]))
     answer.terminal_time = float(result.terminal_time)
     answer.energy = float(result.energy)
     answer.endpoint_error = float(result.endpoint_error)
@@ -127,7 +136,7 @@ def fill_error(answer: Any, error: BaseException | ErrorCode, message: str = '',
     The numbers are NaN: there is no plan. ``message`` defaults to the exception's text.
     """
     answer.error_code = int(error_code_for(error))
-    answer.error_msg = message or str(error)
+    answer.error_msg = one_line(message or str(error))
     answer.terminal_time = answer.energy = answer.endpoint_error = math.nan
     answer.planning_time = float(planning_time)
     answer.recording = ''
