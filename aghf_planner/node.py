@@ -55,6 +55,7 @@ from msg_adapters import (
     ErrorCode,
     PlanJob,
     RequestDefaults,
+    RequestLimits,
     error_name,
     feedback_from_snapshot,
     fill_answer,
@@ -87,6 +88,7 @@ def _int_range(low: int, high: int) -> dict[str, Any]:
 
 
 _REQUEST = RequestDefaults()  # the core's solver defaults
+_WIRE = RequestLimits()
 # name, default, description, descriptor extras. The README has the same table.
 PARAMETERS = (
     ('default_penalty', _REQUEST.penalty,
@@ -107,6 +109,14 @@ PARAMETERS = (
      _int_range(3, 100_000)),
     ('max_state_dimension', 16,
      'Largest number of states a system may have (more is INVALID_REQUEST)', _int_range(1, 64)),
+    ('max_s_max', 1e6, 'Largest s_max a request may ask for (more is INVALID_REQUEST)',
+     _float_range(1e-6, 1e6)),
+    ('max_timeout', 86_400.0,
+     'Largest timeout a request may ask for, in seconds (more is INVALID_REQUEST)',
+     _float_range(0.001, 86_400.0)),
+    ('max_definition_length', _WIRE.max_definition_length,
+     'Largest system_definition a request may carry, in characters (more is INVALID_REQUEST)',
+     _int_range(100, 10_000_000)),
     ('busy_policy', 'reject',
      "While a plan runs: 'reject' answers new requests BUSY at once, 'queue' lets up to "
      'queue_size of them wait their turn (BUSY when the queue is full)', {}),
@@ -126,6 +136,7 @@ class Settings:
 
     defaults: RequestDefaults
     limits: Limits
+    wire: RequestLimits
     busy_policy: str
     queue_size: int
     record_by_default: bool
@@ -227,8 +238,11 @@ class PlannerNode(Node):
                 frame_id=p['frame_id'],
             ),
             limits=Limits(
-                max_grid_points=p['max_grid_points'], max_dimension=p['max_state_dimension']
+                max_grid_points=p['max_grid_points'], max_dimension=p['max_state_dimension'],
+                max_s_max=p['max_s_max'],
             ),
+            wire=RequestLimits(max_definition_length=p['max_definition_length'],
+                               max_timeout=p['max_timeout']),
             busy_policy=p['busy_policy'],
             queue_size=p['queue_size'],
             record_by_default=p['record_by_default'],
@@ -275,7 +289,7 @@ class PlannerNode(Node):
         held = admitted
         try:
             settings = self._settings()
-            job = job_from_request(request, settings.defaults, settings.limits)
+            job = job_from_request(request, settings.defaults, settings.limits, settings.wire)
             if not held:
                 held = not self._stopping.is_set() and self._admission.try_admit(
                     settings.capacity)

@@ -11,6 +11,9 @@ aghf_planner:
     # Limits: a request over them is answered INVALID_REQUEST.
     max_grid_points: 2000         # [3, 100000]
     max_state_dimension: 16       # [1, 64]
+    max_s_max: 1000000.0          # [1e-6, 1e6]
+    max_timeout: 86400.0          # seconds, [0.001, 86400]
+    max_definition_length: 100000 # characters of system_definition, [100, 10000000]
     # While a plan runs: reject (answer BUSY at once) or queue (up to queue_size wait).
     busy_policy: reject
     queue_size: 4                 # [1, 64], read only

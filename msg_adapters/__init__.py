@@ -11,6 +11,7 @@ from .request import (
     WIRE_SOLVER_KEYS,
     PlanJob,
     RequestDefaults,
+    RequestLimits,
     job_from_request,
     problem_mapping,
     request_from_mapping,
@@ -32,8 +33,8 @@ from .result import (
 
 __all__ = [
     'ErrorCode', 'error_code_for', 'error_name',
-    'WIRE_SOLVER_KEYS', 'PlanJob', 'RequestDefaults', 'job_from_request', 'problem_mapping',
-    'request_from_mapping',
+    'WIRE_SOLVER_KEYS', 'PlanJob', 'RequestDefaults', 'RequestLimits', 'job_from_request',
+    'problem_mapping', 'request_from_mapping',
     'MAX_MESSAGE_CHARS', 'arrays_from_path', 'arrays_from_trajectory', 'duration_seconds',
     'feedback_from_snapshot',
     'fill_answer', 'fill_error', 'one_line', 'path_from_result', 'quaternion_yaw',

@@ -9,13 +9,13 @@ request from a problem file's mapping (the client's one call).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import yaml
 
-from aghf_planner.errors import ProblemError, SystemDefinitionError
+from aghf_planner.errors import LimitExceededError, ProblemError, SystemDefinitionError
 from aghf_planner.problem import Limits, Problem, load_problem, parse_yaml
 from aghf_planner.settings import SolverSettings
 
@@ -35,6 +35,17 @@ class RequestDefaults:
     s_max: float = _CORE.s_max
     timeout: float = 60.0
     frame_id: str = 'map'
+
+
+@dataclass(frozen=True)
+class RequestLimits:
+    """The node's limits on the fields a request carries beyond the core's :class:`Limits`.
+
+    Checked before anything is parsed, so a request over them costs nothing.
+    """
+
+    max_definition_length: int = 100_000
+    max_timeout: float = 86_400.0
 
 
 @dataclass(frozen=True)
@@ -85,23 +96,52 @@ def problem_mapping(request: Any, defaults: RequestDefaults = RequestDefaults())
 
 
 def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults(),
-                     limits: Limits = Limits()) -> PlanJob:
+                     limits: Limits = Limits(), wire: RequestLimits = RequestLimits()) -> PlanJob:
     """Validate a PlanMotion request or goal into a :class:`PlanJob`.
 
-    Raises the core's :class:`ProblemError` (or a subclass) naming the offending field.
+    The checks that cost nothing come first (the timeout, the definition's size, its number of
+    states), then the core's validation. Raises the core's :class:`ProblemError` (or a
+    subclass; :class:`LimitExceededError` for a limit) naming the offending field.
     """
-    mapping = problem_mapping(request, defaults)
-    problem = load_problem(mapping, limits)
     timeout = float(request.timeout)
     if not math.isfinite(timeout) or timeout < 0:
         raise ProblemError(f'timeout: must be positive (or 0 for the node default), got {timeout}')
+    if timeout > wire.max_timeout:
+        raise LimitExceededError(
+            f'timeout: {timeout:g} s is over the limit max_timeout = {wire.max_timeout:g} s')
+    length = len(request.system_definition)
+    if length > wire.max_definition_length:
+        raise LimitExceededError(
+            f'system_definition: {length} characters is over the limit '
+            f'max_definition_length = {wire.max_definition_length}')
+    mapping = problem_mapping(request, defaults)
+    _check_limits_first(mapping, limits)
+    problem = load_problem(mapping, limits)
     return PlanJob(
         problem=problem,
         mapping=mapping,
-        timeout=_or_default(timeout, defaults.timeout),
+        timeout=min(_or_default(timeout, defaults.timeout), wire.max_timeout),
         frame_id=request.frame_id or defaults.frame_id,
         record=bool(request.record),
     )
+
+
+def _check_limits_first(mapping: Mapping[str, Any], limits: Limits) -> None:
+    """The limits the core checks after parsing the system, checked before: a request over one
+    is refused at no cost, whatever its other faults (the core's messages)."""
+    system = mapping['system']
+    states = system.get('states') if isinstance(system, Mapping) else None
+    if isinstance(states, Sequence) and not isinstance(states, str):
+        if len(states) > limits.max_dimension:
+            raise LimitExceededError(
+                f'system.states: {len(states)} states is over the limit {limits.max_dimension}')
+    solver = mapping['solver']
+    if solver['grid_points'] > limits.max_grid_points:
+        raise LimitExceededError(f'solver.grid_points: {solver["grid_points"]} is over the limit '
+                                 f'{limits.max_grid_points}')
+    if solver['s_max'] > limits.max_s_max:  # (False for NaN: the core refuses it)
+        raise LimitExceededError(f'solver.s_max: {solver["s_max"]:g} is over the limit '
+                                 f'{limits.max_s_max:g}')
 
 
 def request_from_mapping(mapping: Mapping[str, Any], request_type: type, *,
