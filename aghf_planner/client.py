@@ -42,6 +42,8 @@ from msg_adapters import (
 PROG = 'aghf-plan-client'
 # While waiting for the answer, a server that stays out of the graph this long has gone away.
 GONE_AFTER = 5.0
+# Seconds between two looks at which servers hold the request (see _Servers).
+SERVER_CHECK_PERIOD = 1.0
 
 
 class ClientError(Exception):
@@ -120,9 +122,44 @@ class Progress:
             self.stream.flush()
 
 
+class _Servers:
+    """Which servers (DDS readers of the service's request topic) had the request.
+
+    A planner node that is killed stays in the graph until its DDS lease runs out (about 20 s),
+    and one restarted under the same name makes the service ready again, though the request is
+    lost with the old process: waiting on ``is_ready`` alone would then wait for ever. So the
+    readers present when the request went out are remembered; once none of them is left, the
+    server that had the request has gone away, whoever else has appeared. (The request topic's
+    name is the DDS mangling of rmw_fastrtps and rmw_cyclonedds; with none found, the check is
+    off.)
+    """
+
+    def __init__(self, node, service_name: str) -> None:
+        self._node = node
+        self._topic = f'rq/{service_name.lstrip("/")}Request'
+        self.had_request = self._gids()
+        self._checked = time.monotonic()
+
+    def _gids(self) -> frozenset[bytes]:
+        try:
+            infos = self._node.get_subscriptions_info_by_topic(self._topic, no_mangle=True)
+        except Exception:  # an rmw without this name or call: no check
+            return frozenset()
+        return frozenset(bytes(info.endpoint_gid) for info in infos)
+
+    def gone(self) -> bool:
+        """True once none of the servers that had the request is in the graph."""
+        now = time.monotonic()
+        if not self.had_request or now - self._checked < SERVER_CHECK_PERIOD:
+            return False
+        self._checked = now
+        return not (self.had_request & self._gids())
+
+
 def _wait(executor: SingleThreadedExecutor, future, is_ready, what: str,
-          limit: float | None) -> Any:
-    """Spin until ``future`` is done; raise if the server leaves the graph or time runs out."""
+          limit: float | None, servers: _Servers | None = None) -> Any:
+    """Spin until ``future`` is done; raise if the server leaves the graph (or is replaced by
+    another, see :class:`_Servers`) or time runs out."""
     start = last_seen = time.monotonic()
     while not future.done():
         executor.spin_once(timeout_sec=0.2)
@@ -131,6 +168,9 @@ def _wait(executor: SingleThreadedExecutor, future, is_ready, what: str,
             last_seen = now
         elif now - last_seen > GONE_AFTER:
             raise ClientError(f'the planner node went away while waiting for the {what}', 3)
+        if servers is not None and servers.gone():
+            raise ClientError(f'the planner node went away while waiting for the {what} (it '
+                              'stopped, or was restarted: the request is lost)', 3)
         if limit is not None and now - start > limit:
             raise ClientError(f'no {what} from the planner node within {limit:g} s', 3)
     return future.result()
@@ -141,7 +181,8 @@ def _call_service(node, executor, request, args, limit):
     if not client.wait_for_service(timeout_sec=args.wait):
         raise _unavailable(f'service {args.planner}/plan', args.wait)
     future = client.call_async(request)
-    return _wait(executor, future, client.service_is_ready, 'answer', limit)
+    servers = _Servers(node, client.service_name)
+    return _wait(executor, future, client.service_is_ready, 'answer', limit, servers)
 
 
 def _call_action(node, executor, goal, args, limit):
@@ -149,14 +190,17 @@ def _call_action(node, executor, goal, args, limit):
     if not client.wait_for_server(timeout_sec=args.wait):
         raise _unavailable(f'action {args.planner}/plan_motion', args.wait)
     progress = Progress(goal.s_max, enabled=not args.quiet)
-    handle = _wait(executor, client.send_goal_async(goal, feedback_callback=progress),
-                   client.server_is_ready, 'goal response', limit)
+    action = node.resolve_service_name(f'{args.planner}/plan_motion/_action')
+    sent = client.send_goal_async(goal, feedback_callback=progress)
+    handle = _wait(executor, sent, client.server_is_ready, 'goal response', limit,
+                   _Servers(node, f'{action}/send_goal'))
     if not handle.accepted:
         raise ClientError(f'{error_name(ErrorCode.BUSY)}: the planner rejected the goal '
                           '(it is busy); try again later', 1)
     try:
-        answer = _wait(executor, handle.get_result_async(), client.server_is_ready, 'result',
-                       limit)
+        result = handle.get_result_async()
+        answer = _wait(executor, result, client.server_is_ready, 'result', limit,
+                       _Servers(node, f'{action}/get_result'))
     except KeyboardInterrupt:
         progress.done()
         print(f'{PROG}: cancelling ...', file=sys.stderr)
