@@ -161,7 +161,7 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
     unknown = set(map(str, value)) - known
     if unknown:
         raise ProblemError(
-            f'solver: unknown setting(s) {", ".join(sorted(unknown))}; '
+            f'solver: unknown setting(s) {", ".join(repr(k[:40]) for k in sorted(unknown)[:5])}; '
             f'allowed: {", ".join(sorted(known))}'
         )
     out: dict[str, Any] = {}
@@ -236,7 +236,7 @@ def problem_from_mapping(data: Any, limits: Limits = Limits()) -> Problem:
     unknown = set(map(str, data)) - PROBLEM_KEYS
     if unknown:
         raise ProblemError(
-            f'problem: unknown key(s) {", ".join(sorted(unknown))}; '
+            f'problem: unknown key(s) {", ".join(repr(k[:40]) for k in sorted(unknown)[:5])}; '
             f'allowed: {", ".join(sorted(PROBLEM_KEYS))}'
         )
     for key in ('system', 'start', 'goal', 'terminal_time'):
