@@ -127,6 +127,9 @@ PARAMETERS = (
     ('recording_dir', '.', 'Folder of the recordings; it must exist and be writable', {}),
     ('feedback_period', 0.1, 'Least seconds between two action feedback messages',
      _float_range(0.0, 60.0)),
+    ('result_timeout', 60,
+     'Seconds an action result stays available after its goal ended (read only); each kept '
+     'result holds its plan in memory', {**_int_range(1, 86_400), 'read_only': True}),
 )
 
 
@@ -206,6 +209,9 @@ class PlannerNode(Node):
             goal_callback=self._on_goal,
             cancel_callback=self._on_cancel,
             callback_group=group,
+            # rclpy keeps a finished goal's result 900 s by default: at a goal a second, 900
+            # plans in memory (+33 kB per 30-point plan measured; a 2000-point one holds more).
+            result_timeout=self.get_parameter('result_timeout').value,
         )
         self.get_logger().info(
             f'ready: service {self._service.service_name}, action '

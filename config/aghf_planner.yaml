@@ -22,3 +22,5 @@ aghf_planner:
     recording_dir: .
     # Least seconds between two action feedback messages, [0, 60].
     feedback_period: 0.1
+    # Seconds a finished action goal's result stays available, [1, 86400], read only.
+    result_timeout: 60
