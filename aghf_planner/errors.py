@@ -6,6 +6,22 @@ names the offending field, the same line the CLI prints and the node answers wit
 
 from __future__ import annotations
 
+SHOWN_CHARACTERS = 40
+SHOWN_ITEMS = 5
+
+
+def shown(value: object) -> str:
+    """User input as it appears in a message: quoted, on one line, at most 40 characters."""
+    text = repr(value if isinstance(value, str) else str(value))
+    return text if len(text) <= SHOWN_CHARACTERS else text[: SHOWN_CHARACTERS - 3] + '...'
+
+
+def shown_list(values) -> str:
+    """The first few of ``values``, each :func:`shown`, comma-separated."""
+    items = sorted(map(str, values))
+    more = f' and {len(items) - SHOWN_ITEMS} more' if len(items) > SHOWN_ITEMS else ''
+    return ', '.join(shown(v) for v in items[:SHOWN_ITEMS]) + more
+
 
 class AghfError(Exception):
     """Base class of every error the planner raises on purpose."""

@@ -245,7 +245,10 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
     endpoint_error = float(np.max(miss, initial=0.0))
     message = flow.message
     if not np.isfinite(endpoint_error) or not np.isfinite(ex.energy):
-        status, message = PlanStatus.DIVERGED, f'{message}; the extracted plan is not finite'
+        status = PlanStatus.DIVERGED
+        message = (f'{message}; the integrated path is not finite (the dynamics blow up along '
+                   'the extracted control): try a shorter terminal_time, another goal or a '
+                   'larger penalty')
     elif endpoint_error > settings.endpoint_tolerance:
         status = PlanStatus.ENDPOINT_MISSED
         hint = ('a larger penalty, a longer s_max or another terminal_time guess'

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .errors import LimitExceededError, ProblemError
+from .errors import LimitExceededError, ProblemError, shown_list
 from .settings import INTEGRATOR_NAMES, FlowForm, SolverSettings
 from .systems import System, get_system
 
@@ -236,7 +236,7 @@ def problem_from_mapping(data: Any, limits: Limits = Limits()) -> Problem:
     unknown = set(map(str, data)) - PROBLEM_KEYS
     if unknown:
         raise ProblemError(
-            f'problem: unknown key(s) {", ".join(repr(k[:40]) for k in sorted(unknown)[:5])}; '
+            f'problem: unknown key(s) {shown_list(unknown)}; '
             f'allowed: {", ".join(sorted(PROBLEM_KEYS))}'
         )
     for key in ('system', 'start', 'goal', 'terminal_time'):

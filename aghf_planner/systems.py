@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import sympy
 
-from .errors import SystemDefinitionError, UnknownSystemError
+from .errors import SystemDefinitionError, UnknownSystemError, shown, shown_list
 from .expressions import check_names, parse_expression
 
 SYSTEM_KEYS = frozenset(
@@ -125,7 +125,7 @@ def system_from_mapping(definition: Mapping[str, Any], where: str = 'system') ->
     unknown = set(definition) - SYSTEM_KEYS
     if unknown:
         raise SystemDefinitionError(
-            f'{where}: unknown key(s) {", ".join(sorted(map(str, unknown)))}; '
+            f'{where}: unknown key(s) {shown_list(unknown)}; '
             f'allowed: {", ".join(sorted(SYSTEM_KEYS))}'
         )
     base = dict(definition)
@@ -210,16 +210,16 @@ def _pose(value: Any, states: tuple[str, ...], where: str) -> tuple[tuple[str, s
     for key, state in value.items():
         if key not in POSE_KEYS:
             raise SystemDefinitionError(
-                f'{where}.pose: unknown key {key!r}; allowed: {", ".join(POSE_KEYS)}'
+                f'{where}.pose: unknown key {shown(key)}; allowed: {", ".join(POSE_KEYS)}'
             )
         if state not in states:
-            raise SystemDefinitionError(f'{where}.pose.{key}: {state!r} is not a state')
+            raise SystemDefinitionError(f'{where}.pose.{key}: {shown(state)} is not a state')
     return tuple((str(k), str(v)) for k, v in value.items())
 
 
 def _unknown_message(name: Any) -> str:
     return (
-        f'system: unknown system {name!r}; built in: {", ".join(sorted(BUILTIN_SYSTEMS))} '
+        f'system: unknown system {shown(name)}; built in: {", ".join(sorted(BUILTIN_SYSTEMS))} '
         '(or give a mapping with states, controls, drift and inputs)'
     )
 

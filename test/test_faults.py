@@ -173,9 +173,6 @@ def test_a_diverging_flow_is_solver_failed_saying_what_to_change(client):
     assert math.isnan(answer.terminal_time) and not answer.path.poses
 
 
-@pytest.mark.xfail(strict=True, reason='core: a path that blows up in finite time is reported '
-                   'as "the extracted plan is not finite", with no hint of what to change '
-                   '(planner.py, the DIVERGED branch after extraction)')
 def test_a_path_that_blows_up_in_finite_time_says_what_to_change(client):
     # x' = x**5 from x = 1 blows up at t = 1/4, inside T = 1.
     system = {'states': ['x', 'y'], 'controls': ['u'], 'drift': ['x**5', 0],
