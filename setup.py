@@ -31,7 +31,7 @@ setup(
         'console_scripts': [
             'aghf-plan = aghf_planner.cli:main',
             'aghf-planner-node = aghf_planner.node:main',
-            'aghf-plan-client = aghf_planner.client:main',
+            'aghf-plan-client = aghf_planner.ros_client:main',
             'aghf-replay = aghf_planner.replay:main',
         ],
     },

@@ -27,9 +27,9 @@ def planner(ros_env_module, tmp_path_factory):
 
 
 def run_client(env, *args, timeout=120):
-    """``python -m aghf_planner.client ARGS``: (exit code, stdout, stderr, seconds)."""
+    """``python -m aghf_planner.ros_client ARGS``: (exit code, stdout, stderr, seconds)."""
     t0 = time.monotonic()
-    done = subprocess.run([sys.executable, '-m', 'aghf_planner.client', *args], env=env,
+    done = subprocess.run([sys.executable, '-m', 'aghf_planner.ros_client', *args], env=env,
                           cwd=ROOT, stdin=subprocess.DEVNULL, capture_output=True, text=True,
                           timeout=timeout)
     return done.returncode, done.stdout, done.stderr, time.monotonic() - t0

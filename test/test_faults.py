@@ -316,7 +316,7 @@ def test_a_solver_process_killed_mid_plan_is_solver_failed_and_the_next_plan_wor
 # --- last: the node SIGKILLed and restarted while clients wait -----------------------------------
 def _plan_client(env, *args):
     """``aghf-plan-client`` as its own process (a long parking plan, no timeout of its own)."""
-    return subprocess.Popen([sys.executable, '-m', 'aghf_planner.client', *args],
+    return subprocess.Popen([sys.executable, '-m', 'aghf_planner.ros_client', *args],
                             env=env, cwd=ROOT, stdin=subprocess.DEVNULL, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
