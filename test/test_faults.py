@@ -30,7 +30,8 @@ from rclpy.parameter_client import AsyncParameterClient
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
-from aghf_planner.solver_process import KILL_GRACE
+from aghf_planner import PlanStatus, load_problem
+from aghf_planner.solver_process import KILL_GRACE, SolverProcess
 from msg_adapters import ErrorCode
 
 sys.path.insert(0, str(ROOT / 'bench'))
@@ -183,6 +184,20 @@ def test_a_path_that_blows_up_in_finite_time_says_what_to_change(client):
         answer.error_msg)
 
 
+@pytest.mark.xfail(strict=True, reason='core: the path is integrated with math-module dynamics '
+                   '(extraction.integrate_path), whose OverflowError / ValueError becomes '
+                   '"internal error: math range error" (or "math domain error")')
+@pytest.mark.parametrize('drift, goal', [('exp(exp(x))', 3.0), ('log(x)', 1.0)],
+                         ids=['overflow', 'domain'])
+def test_a_path_leaving_the_domain_of_the_drift_is_not_an_internal_error(client, drift, goal):
+    system = {'states': ['x', 'y'], 'controls': ['u'], 'drift': [drift, 0],
+              'inputs': [[0], [1]]}
+    start = [0.5 if drift == 'log(x)' else 0.0, 0.0]
+    answer = client.call(_definition_request(system, start, [goal, 0.0], grid_points=30))
+    assert answer.error_code in (ErrorCode.SOLVER_FAILED, ErrorCode.INVALID_SYSTEM)
+    assert 'internal error' not in answer.error_msg, answer.error_msg
+
+
 def test_an_unreachable_goal_in_the_fixed_time_is_not_converged_naming_terminal_time(client):
     request = PlanMotionService.Request(system='unicycle', start=[0.0, 0.0, 0.0],
                                         goal=[5.0, 0.0, 0.0], terminal_time=1.0, grid_points=30)
@@ -245,6 +260,27 @@ STUCK_SYSTEM = {'states': ['x', 'y'], 'controls': ['u'], 'drift': ['exp(exp(exp(
 def _stuck_request(kind=PlanMotionService.Request):
     return kind(system_definition=yaml.safe_dump(STUCK_SYSTEM), start=[0.5, 0.0],
                 goal=[1.0, 0.0], terminal_time=1.0, grid_points=30)
+
+
+@pytest.mark.xfail(strict=True, reason='core: the time limit is checked between integrator '
+                   'steps only (flow.py _FlowRun.check), not inside one: a drift singular on '
+                   'the curve (1/x from -1 to 1) keeps one BDF step going past the limit')
+def test_the_core_itself_stops_a_plan_at_its_time_limit():
+    # In a SolverProcess, so that the test cannot hang: the process is killed 2 s after the
+    # limit and says so; the core, stopping by itself, says 'during the flow'.
+    problem = load_problem({'system': {'states': ['x', 'y'], 'controls': ['u'],
+                                       'drift': ['1/x', 0], 'inputs': [[0], [1]]},
+                            'start': [-1.0, 0.0], 'goal': [1.0, 0.0], 'terminal_time': 1.0,
+                            'solver': {'grid_points': 30}})
+    solver = SolverProcess()
+    try:
+        warm = solver.plan(load_problem(parking_mapping(grid_points=30)), timeout=60.0)
+        assert warm.status == PlanStatus.CONVERGED, warm.message  # started, ready
+        result = solver.plan(problem, timeout=2.0)
+    finally:
+        solver.close()
+    assert result.status == PlanStatus.TIMEOUT
+    assert result.message == 'the time limit ran out during the flow', result.message
 
 
 def _cpu_seconds(pid):
