@@ -77,9 +77,11 @@ TOKENS = [
 
 
 def _one_line_message(exc, prefix=''):
+    """The message of a core error: one line that starts with the field, bounded."""
     text = str(exc)
     assert text.strip(), f'{type(exc).__name__} without a message'
     assert text.startswith(prefix), text
+    assert '\n' not in text and len(text) <= MAX_MESSAGE_CHARS, text[:200]
     return text
 
 
@@ -482,6 +484,21 @@ NODE_WIRE_LIMITS = RequestLimits(max_definition_length=NODE_LIMITS['max_definiti
 PLAN_OUTCOMES = {ErrorCode.NONE, ErrorCode.NOT_CONVERGED, ErrorCode.SOLVER_FAILED,
                  ErrorCode.TIMEOUT, ErrorCode.INVALID_SYSTEM}  # (a singular F-bar on the way)
 _seen_codes = []
+# Core bugs found by this fuzz and reported (test_faults.py has them as strict xfails): the
+# integrated path leaves the drift's domain and the math-module dynamics raise.
+KNOWN_INTERNAL_ERRORS = {'internal error: math range error', 'internal error: math domain error'}
+KNOWN_TRACEBACK_ENDS = {'OverflowError: math range error', 'ValueError: math domain error'}
+
+
+def _unknown_tracebacks(log):
+    """The last lines of the tracebacks in ``log`` that are not the known core bugs."""
+    ends = []
+    for block in log.split('Traceback (most recent call last):')[1:]:
+        lines = [line for line in block.splitlines() if line and not line.startswith(' ')]
+        end = lines[0] if lines else '?'
+        if end not in KNOWN_TRACEBACK_ENDS:
+            ends.append(end)
+    return ends
 
 
 def _as_sent(request):
@@ -512,7 +529,8 @@ def _check_answer(answer, expected):
         assert (code, answer.error_msg) == expected
     else:
         assert code in PLAN_OUTCOMES, (code, answer.error_msg)
-        assert 'internal error' not in answer.error_msg, answer.error_msg  # a bug, not input
+        if 'internal error' in answer.error_msg:  # a bug, not bad input
+            assert answer.error_msg in KNOWN_INTERNAL_ERRORS, answer.error_msg
     if code in (ErrorCode.NONE, ErrorCode.NOT_CONVERGED):
         points = len(answer.controls.points)
         assert points >= 2 and len(answer.path.poses) == points
@@ -562,7 +580,7 @@ def test_after_the_fuzz_the_node_plans_and_logged_no_trace(client, planner):
     answer = client.call(parking_request(grid_points=30), timeout=ANSWERED_WITHIN)
     assert answer.error_code == ErrorCode.NONE, answer.error_msg
     assert planner.alive()
-    assert 'Traceback' not in planner.output()
+    assert _unknown_tracebacks(planner.output()) == []
     print('answers:', {c.name: _seen_codes.count(c) for c in sorted(set(_seen_codes))})
     if _seen_codes:  # the mix reached more than one kind of answer
         assert len(set(_seen_codes)) >= 3, sorted(set(_seen_codes))
