@@ -2,26 +2,54 @@
 
 The front door is :func:`plan` (a :class:`Problem` in, a :class:`PlanResult` out) and
 :func:`load_problem` (a YAML file, an example name or a mapping in, a :class:`Problem` out).
-Nothing here imports ROS.
+Nothing here imports ROS. Names are imported on first use (PEP 562), so that a tool which only
+reads results (``aghf_planner.replay``, ``aghf_planner.result``) loads neither sympy nor scipy.
 """
 
-from .errors import (
-    AghfError,
-    LimitExceededError,
-    ProblemError,
-    SystemDefinitionError,
-    UnknownSystemError,
-    UnsafeExpressionError,
-)
-from .planner import PlanResult, PlanStatus, Snapshot, plan
-from .problem import EXAMPLES, Limits, Problem, load_problem
-from .settings import FlowForm, SolverSettings
-from .systems import BUILTIN_SYSTEMS, System, get_system
+from __future__ import annotations
 
-__all__ = [
-    'AghfError', 'LimitExceededError', 'ProblemError', 'SystemDefinitionError',
-    'UnknownSystemError', 'UnsafeExpressionError', 'PlanResult', 'PlanStatus', 'Snapshot',
-    'plan', 'EXAMPLES', 'Limits', 'Problem', 'SolverSettings', 'load_problem',
-    'BUILTIN_SYSTEMS', 'System', 'get_system', 'FlowForm',
-]
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# Public name -> the module that defines it.
+_EXPORTS = {
+    'AghfError': 'errors', 'LimitExceededError': 'errors', 'ProblemError': 'errors',
+    'SystemDefinitionError': 'errors', 'UnknownSystemError': 'errors',
+    'UnsafeExpressionError': 'errors',
+    'PlanResult': 'result', 'PlanStatus': 'result', 'Snapshot': 'result',
+    'plan': 'planner',
+    'EXAMPLES': 'problem', 'Limits': 'problem', 'Problem': 'problem', 'load_problem': 'problem',
+    'FlowForm': 'settings', 'SolverSettings': 'settings',
+    'BUILTIN_SYSTEMS': 'systems', 'System': 'systems', 'get_system': 'systems',
+}
+
+__all__ = sorted(_EXPORTS)
 __version__ = '0.1.0'
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from .errors import (  # noqa: F401
+        AghfError,
+        LimitExceededError,
+        ProblemError,
+        SystemDefinitionError,
+        UnknownSystemError,
+        UnsafeExpressionError,
+    )
+    from .planner import plan  # noqa: F401
+    from .problem import EXAMPLES, Limits, Problem, load_problem  # noqa: F401
+    from .result import PlanResult, PlanStatus, Snapshot  # noqa: F401
+    from .settings import FlowForm, SolverSettings  # noqa: F401
+    from .systems import BUILTIN_SYSTEMS, System, get_system  # noqa: F401
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(f'.{module}', __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

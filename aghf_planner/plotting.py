@@ -15,7 +15,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .planner import PlanResult, Snapshot  # noqa: E402
+from .result import PlanResult, Snapshot  # noqa: E402
 
 FIGSIZE = (8.0, 6.0)
 DPI = 100

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .planner import PlanResult, Snapshot
+from .result import PlanResult, Snapshot
 from .problem import Problem
 
 log = logging.getLogger(__name__)

@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 from .console import ArgumentParser, UsageError, console_main
-from .planner import PlanResult, PlanStatus, Snapshot
+from .result import PlanResult, PlanStatus, Snapshot
 
 NS = 1_000_000_000
 TOPIC_PREFIX = '/aghf/'

@@ -36,7 +36,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from .planner import PlanResult, PlanStatus, Snapshot
+from .result import PlanResult, PlanStatus, Snapshot
 
 KILL_GRACE = 2.0
 """Seconds a plan may overrun its time limit, or ignore a cancel, before its process is killed."""

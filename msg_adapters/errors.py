@@ -16,7 +16,7 @@ from aghf_planner.errors import (
     SystemDefinitionError,
     UnknownSystemError,
 )
-from aghf_planner.planner import PlanStatus
+from aghf_planner.result import PlanStatus
 
 _NAMES = (
     'NONE', 'INVALID_REQUEST', 'UNKNOWN_SYSTEM', 'INVALID_SYSTEM', 'SOLVER_FAILED', 'TIMEOUT',

@@ -17,7 +17,7 @@ from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Path
 
 from aghf_interfaces.msg import ControlTrajectory, ControlTrajectoryPoint
-from aghf_planner.planner import PlanResult, Snapshot
+from aghf_planner.result import PlanResult, Snapshot
 
 from .errors import ErrorCode, error_code_for
 
