@@ -20,8 +20,8 @@ import numpy as np
 from .console import ArgumentParser, UsageError, console_main
 from .errors import ProblemError
 from .planner import plan
-from .result import PlanResult, Snapshot
 from .problem import EXAMPLES, Problem, load_problem
+from .result import PlanResult, Snapshot
 
 
 def build_parser() -> argparse.ArgumentParser:

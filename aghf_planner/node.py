@@ -48,8 +48,8 @@ from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.msg import ControlTrajectory
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
-from aghf_planner.result import PlanResult, Snapshot
 from aghf_planner.problem import Limits
+from aghf_planner.result import PlanResult, Snapshot
 from aghf_planner.solver_process import SolverProcess
 from msg_adapters import (
     ErrorCode,

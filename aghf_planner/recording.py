@@ -51,8 +51,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .result import PlanResult, Snapshot
 from .problem import Problem
+from .result import PlanResult, Snapshot
 
 log = logging.getLogger(__name__)
 
