@@ -28,15 +28,6 @@ class Extraction:
     energy: float
 
 
-def true_time(disc: Discretization, X: np.ndarray) -> np.ndarray:
-    """True time at the nodes of curve ``X``: the grid, or ``int a^2 dt`` for free T."""
-    model = disc.model
-    if not model.free_terminal_time:
-        return disc.grid - disc.grid[0]
-    a_mid = (X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2
-    return np.concatenate([[0.0], np.cumsum(disc.dt * a_mid**2)])
-
-
 def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extraction:
     """Controls at the nodes in true time, T, E and the integrated path for curve ``X``."""
     model = disc.model
@@ -47,7 +38,7 @@ def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extractio
         u_mid = c / ((X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2)[:, None]
     else:
         u_mid = c
-    time = true_time(disc, X)
+    time = disc.true_time(X)
     energy = float(np.sum(disc.dt * np.sum(c**2, axis=1)))
     controls = _nodal(time, u_mid)
     states = integrate_path(model.dynamics, X[0, :n], time, controls, substeps)
@@ -77,26 +68,41 @@ def _nodal(time: np.ndarray, u_mid: np.ndarray) -> np.ndarray:
     return out
 
 
+class PathDiverged(ArithmeticError):
+    """The integrated path left the dynamics' domain or blew up (at ``time``)."""
+
+    def __init__(self, time: float):
+        super().__init__(f'the integrated path is not finite from t = {time:.3g}')
+        self.time = time
+
+
 def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndarray,
                    substeps: int = 1) -> np.ndarray:
-    """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes."""
+    """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes.
+
+    ``dynamics`` is numpy code; overflow or a value outside its domain (log of a negative, ...)
+    gives non-finite states, which raise :class:`PathDiverged` instead of a math error.
+    """
+    def f(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return np.array(dynamics(x, u), dtype=float)
+
     states = np.empty((len(time), len(x0)))
-    x = [float(v) for v in x0]
+    x = np.array(x0, dtype=float)
     states[0] = x
-    n = len(x)
-    for k in range(len(time) - 1):
-        t0, t1 = time[k], time[k + 1]
-        u0, u1 = controls[k], controls[k + 1]
-        h = (t1 - t0) / substeps
-        for j in range(substeps):
-            a = j / substeps
-            ua = [float(v) for v in u0 + a * (u1 - u0)]
-            ub = [float(v) for v in u0 + (a + 0.5 / substeps) * (u1 - u0)]
-            uc = [float(v) for v in u0 + (a + 1.0 / substeps) * (u1 - u0)]
-            k1 = dynamics(x, ua)
-            k2 = dynamics([x[i] + 0.5 * h * k1[i] for i in range(n)], ub)
-            k3 = dynamics([x[i] + 0.5 * h * k2[i] for i in range(n)], ub)
-            k4 = dynamics([x[i] + h * k3[i] for i in range(n)], uc)
-            x = [x[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(n)]
-        states[k + 1] = x
+    with np.errstate(all='ignore'):
+        for k in range(len(time) - 1):
+            t0, t1 = time[k], time[k + 1]
+            u0, du = controls[k], controls[k + 1] - controls[k]
+            h = (t1 - t0) / substeps
+            for j in range(substeps):
+                a = j / substeps
+                ub = u0 + (a + 0.5 / substeps) * du
+                k1 = f(x, u0 + a * du)
+                k2 = f(x + 0.5 * h * k1, ub)
+                k3 = f(x + 0.5 * h * k2, ub)
+                k4 = f(x + h * k3, u0 + (a + 1.0 / substeps) * du)
+                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            if not np.all(np.isfinite(x)):
+                raise PathDiverged(float(t0))
+            states[k + 1] = x
     return states

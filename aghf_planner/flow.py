@@ -13,6 +13,7 @@ which the optional Newton polish solves to machine precision from the flowed cur
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -48,6 +49,7 @@ class FlowResult:
     polish_iterations: int
     residual: float
     polish_restarts: int = 0
+    runaway: bool = False
 
 
 class _Stop(Exception):
@@ -72,6 +74,10 @@ class Discretization:
         self.fixed = np.asarray(fixed, dtype=bool).reshape(self.N, self.n)
         self.free = ~self.fixed.ravel()
         self.d = model.weights(penalty)
+        # The augmented-Lagrangian target of w on every interval: the action penalises
+        # w - shift, so a multiplier update (shift -= w on the penalised components) drives the
+        # dynamics defect to zero at a moderate penalty (see planner.refine).
+        self.shift = np.zeros((self.N - 1, self.n))
         mass = np.zeros(self.N)
         mass[:-1] += self.dt / 2
         mass[1:] += self.dt / 2
@@ -103,6 +109,12 @@ class Discretization:
             [(node + jj).ravel(), (below + n + jj).ravel(), (below + jj).ravel()])
         return rows, cols, self.free[rows] & self.free[cols]
 
+    def copy(self) -> Discretization:
+        """A copy whose weights and multipliers can change without touching this one."""
+        new = copy.copy(self)
+        new.d, new.shift = self.d.copy(), self.shift.copy()
+        return new
+
     def midpoints(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Midpoint states and slopes of every interval: the Lagrangian's arguments."""
         a, b = X[:-1], X[1:]
@@ -115,8 +127,20 @@ class Discretization:
 
     def action(self, X: np.ndarray) -> float:
         """The discrete action ``A_h(X)``."""
-        w = self.residual(X)
+        w = self.residual(X) - self.shift
         return float(np.sum(self.dt * (w**2 @ self.d)))
+
+    def true_time(self, X: np.ndarray) -> np.ndarray:
+        """True time at the nodes of curve ``X``: the grid, or ``int a^2 dt`` for free T."""
+        if not self.model.free_terminal_time:
+            return self.grid - self.grid[0]
+        a = X[:, self.model.scale_index]
+        return np.concatenate([[0.0], np.cumsum(self.dt * ((a[:-1] + a[1:]) / 2) ** 2)])
+
+    def defect(self, X: np.ndarray) -> np.ndarray:
+        """The penalised components of w per interval (N-1, n_penalised): zero where the curve
+        obeys the dynamics."""
+        return self.residual(X)[:, : self.model.n_penalised]
 
     def gradient(self, X: np.ndarray, with_hessian: bool = False):
         """``grad A_h`` as an (N, n) array; with the Hessian's blocks when asked.
@@ -127,7 +151,7 @@ class Discretization:
         xb, v = self.midpoints(X)
         n = self.n
         w, J, S = self.model.residual_derivatives(xb, v, 2 if with_hessian else 1)
-        dw = w * self.d
+        dw = (w - self.shift) * self.d
         gL = 2 * np.matmul(dw[:, None, :], J)[:, 0, :]
         gx, gv = gL[:, :n], gL[:, n:]
         half = 0.5 * self.dt[:, None] * gx
@@ -276,7 +300,7 @@ def integrate_flow(
     run.history.append((0.0, disc.action(X)))
     if on_snapshot is not None:
         on_snapshot(0.0, run.history[0][1], X.copy())
-    tol, polish_iter, restarts = options.settle_tol, 0, 0
+    tol, polish_iter, restarts, runaway = options.settle_tol, 0, 0, False
     try:
         while True:
             X, s, settled = run.flow(X, s, tol)
@@ -295,7 +319,12 @@ def integrate_flow(
             if not settled:
                 status = PlanStatus.MAX_S_REACHED
                 message = (f'reached s_max = {options.s_max:g} and the Newton polish did not '
-                           'converge: raise s_max or polish_max_iter')
+                           'converge')
+                break
+            if _running_away(disc, run.last, X):
+                status, runaway = PlanStatus.MAX_S_REACHED, True
+                message = (f'the terminal time runs away {where}: the flow heads to ever '
+                           'longer motions of ever lower energy (no minimum in that direction)')
                 break
             restarts += 1
             tol /= 10
@@ -323,6 +352,7 @@ def integrate_flow(
         polish_iterations=polish_iter,
         residual=residual,
         polish_restarts=restarts,
+        runaway=runaway,
     )
 
 
@@ -353,6 +383,7 @@ class _FlowRun:
     def fun(self, _s: float, y: np.ndarray) -> np.ndarray:
         """``X_s = -P M^{-1} grad A_h(X)``, flattened; zero on held entries."""
         self.rhs_evaluations += 1
+        self.check()  # also inside one long integrator step (many Newton iterations)
         X = y.reshape(self.disc.N, self.disc.n)
         g = self.disc.gradient(X)
         if self.form is FlowForm.PLAIN:
@@ -362,6 +393,7 @@ class _FlowRun:
     def jac(self, _s: float, y: np.ndarray) -> sp.spmatrix:
         """The Jacobian of :meth:`fun`: ``-P M^{-1} H`` (P frozen for the preconditioned form)."""
         self.jacobian_evaluations += 1
+        self.check()
         X = y.reshape(self.disc.N, self.disc.n)
         _, blocks = self.disc.gradient(X, with_hessian=True)
         plain = self.form is FlowForm.PLAIN
@@ -406,6 +438,20 @@ class _FlowRun:
             if _settled(solver.y - y_old, solver.t - s_old, settle_tol):
                 return self.last, solver.t, True
         return self.last, solver.t, False
+
+
+RUNAWAY_GROWTH = 1.1
+"""A failed polish that lengthened the terminal time by this factor or more (with the action
+falling) is heading to T -> infinity."""
+
+
+def _running_away(disc: Discretization, settled: np.ndarray, polished: np.ndarray) -> bool:
+    """True when a failed polish from the settled curve ran towards ever longer free time."""
+    model = disc.model
+    if not model.free_terminal_time or not np.all(np.isfinite(polished)):
+        return False
+    T0, T1 = (disc.true_time(X)[-1] for X in (settled, polished))
+    return T1 > RUNAWAY_GROWTH * T0 and disc.action(polished) < disc.action(settled)
 
 
 def _settled(dy: np.ndarray, ds: float, tol: float) -> bool:

@@ -9,16 +9,17 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from .errors import AghfError, ProblemError, SystemDefinitionError
-from .extraction import extract, true_time
-from .flow import CancelCheck, Discretization, integrate_flow
+from .flow import CancelCheck, Discretization, FlowResult, integrate_flow, newton_polish
 from .model import FlowModel, flow_model
-from .problem import Problem, load_problem
+from .problem import Limits, Problem, load_problem
 from .result import PlanResult, PlanStatus, Snapshot
+from .stages import Stage, tighten
 from .systems import complement_columns
 
 log = logging.getLogger(__name__)
@@ -33,22 +34,28 @@ def snapshot_schedule(count: int, s_max: float) -> tuple[float, ...]:
     return tuple(np.logspace(np.log10(s_max) - 6, np.log10(s_max), count - 1))
 
 
-def initial_curve(problem: Problem, model: FlowModel, grid: np.ndarray) -> np.ndarray:
-    """The initial curve on the grid: the user's, else the straight line (plus tau, a)."""
+def state_curve(problem: Problem, grid: np.ndarray) -> np.ndarray:
+    """The initial curve's states on the grid: the user's curve, else the straight line."""
     n = problem.system.n
     u = (grid - grid[0]) / (grid[-1] - grid[0])
-    X = np.zeros((len(grid), model.n))
     start, goal = np.array(problem.start), np.array(problem.goal)
     if problem.initial_curve is None:
-        X[:, :n] = start + u[:, None] * (goal - start)
-    else:
-        c = problem.initial_curve
-        cu = (c.times - c.times[0]) / (c.times[-1] - c.times[0])
-        for i in range(n):
-            X[:, i] = np.interp(u, cu, c.states[:, i])
-        X[0, :n] = np.where(problem.start_free, X[0, :n], start)
-        X[-1, :n] = np.where(problem.goal_free, X[-1, :n], goal)
+        return start + u[:, None] * (goal - start)
+    c = problem.initial_curve
+    cu = (c.times - c.times[0]) / (c.times[-1] - c.times[0])
+    X = np.column_stack([np.interp(u, cu, c.states[:, i]) for i in range(n)])
+    X[0] = np.where(problem.start_free, X[0], start)
+    X[-1] = np.where(problem.goal_free, X[-1], goal)
+    return X
+
+
+def initial_curve(problem: Problem, model: FlowModel, grid: np.ndarray) -> np.ndarray:
+    """The initial curve on the grid: :func:`state_curve` plus, for free T, tau and a."""
+    n = problem.system.n
+    X = np.zeros((len(grid), model.n))
+    X[:, :n] = state_curve(problem, grid)
     if model.free_terminal_time:
+        u = (grid - grid[0]) / (grid[-1] - grid[0])
         a_i, a_f = problem.initial_scale
         X[:, model.tau_index] = problem.terminal_time * u
         X[:, model.scale_index] = a_i + u * (a_f - a_i)
@@ -129,37 +136,109 @@ def _failure(status: PlanStatus, message: str, t_start: float) -> PlanResult:
 def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> PlanResult:
     settings = problem.solver
     system = problem.system
-    columns = complement_columns(system, np.array(problem.start))
+    N = settings.grid_points
+    span = 1.0 if problem.free_terminal_time else problem.terminal_time
+    grid = np.linspace(0.0, span, N)
+    columns = complement_columns(system, state_curve(problem, grid))
     try:
         model = flow_model(system, problem.free_terminal_time, columns)
     except (ValueError, ZeroDivisionError) as exc:
         raise SystemDefinitionError(f'system: F_bar = [F_c | F] is not invertible ({exc})'
                                     ) from None
-    N = settings.grid_points
-    span = 1.0 if problem.free_terminal_time else problem.terminal_time
-    grid = np.linspace(0.0, span, N)
-    X0 = initial_curve(problem, model, grid)
-    check_invertible(model, X0, grid, 'initial')
-    disc = Discretization(model, grid, fixed_mask(problem, model, N), settings.penalty)
-    schedule = snapshot_schedule(settings.snapshots, settings.s_max) if on_snapshot else ()
-    n = system.n
+    run = _Run(problem, model, grid, on_snapshot, should_stop, deadline)
+    guesses = _time_guesses(problem)
+    tried = []
+    for guess in guesses:
+        attempt = run.attempt(replace(problem, terminal_time=guess))
+        tried.append(guess)
+        if not attempt.flow.runaway:
+            break
+    else:
+        flow = attempt.flow
+        return run.result(
+            attempt, PlanStatus.MAX_S_REACHED,
+            f'{flow.message}; tried the terminal_time guesses '
+            f'{", ".join(f"{g:.3g}" for g in tried)}: give a smaller terminal_time guess, an '
+            'initial_curve, or a fixed terminal_time', t_start)
+    restarted = (f'; restarted from terminal_time {tried[-1]:.3g} after the guess '
+                 f'{tried[0]:.3g} ran away to ever longer motions' if len(tried) > 1 else '')
+    return run.finish(attempt, restarted, t_start)
 
-    def snapshot(s: float, action: float, X: np.ndarray) -> None:
-        tt = true_time(disc, X)
-        on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1])))
 
-    flow = integrate_flow(disc, X0, settings, snapshot_s=schedule,
-                          on_snapshot=snapshot if on_snapshot else None,
-                          should_stop=should_stop, deadline=deadline)
-    status = flow.status
-    common = dict(
-        state_names=system.states,
-        control_names=system.controls,
-        action_history=flow.action_history,
-        settings=settings.as_dict(),
-        curve=flow.curve,
-        curve_names=model.names,
-        stats={
+def _time_guesses(problem: Problem) -> list[float]:
+    """The terminal-time guesses tried in turn: the user's, then halved (free T only)."""
+    if not problem.free_terminal_time:
+        return [problem.terminal_time]
+    restarts = problem.solver.max_restarts
+    return [problem.terminal_time / 2**k for k in range(restarts + 1)]
+
+
+@dataclass
+class _Attempt:
+    """One flow from one initial curve, and the stages after it."""
+
+    flow: FlowResult
+    disc: Discretization
+    stages: list = field(default_factory=list)
+
+
+class _Run:
+    """The pieces every attempt of one plan shares: model, grid, callbacks, deadline."""
+
+    def __init__(self, problem, model, grid, on_snapshot, should_stop, deadline):
+        self.problem, self.model, self.grid = problem, model, grid
+        self.on_snapshot, self.should_stop, self.deadline = on_snapshot, should_stop, deadline
+        self.limits_penalty = Limits().max_penalty
+
+    def check(self) -> None:
+        """Raise when cancelled or past the deadline (inside the stages' polish)."""
+        if self.should_stop is not None and self.should_stop():
+            raise _Stopped(PlanStatus.CANCELLED, 'cancelled while tightening the plan')
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise _Stopped(PlanStatus.TIMEOUT, 'the time limit ran out while tightening the plan')
+
+    def snapshot(self, disc: Discretization, s: float, action: float, X: np.ndarray,
+                 stage: int = 0) -> None:
+        if self.on_snapshot is not None:
+            tt = disc.true_time(X)
+            n = self.problem.system.n
+            self.on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1]), stage))
+
+    def attempt(self, problem: Problem) -> _Attempt:
+        """Flow the initial curve of ``problem`` to its steady state (S3)."""
+        settings, model, grid = problem.solver, self.model, self.grid
+        X0 = initial_curve(problem, model, grid)
+        check_invertible(model, X0, grid, 'initial')
+        disc = Discretization(model, grid, fixed_mask(problem, model, len(grid)),
+                              settings.penalty)
+        schedule = (snapshot_schedule(settings.snapshots, settings.s_max)
+                    if self.on_snapshot else ())
+        flow = integrate_flow(
+            disc, X0, settings, snapshot_s=schedule,
+            on_snapshot=(lambda s, a, X: self.snapshot(disc, s, a, X)) if self.on_snapshot
+            else None,
+            should_stop=self.should_stop, deadline=self.deadline)
+        return _Attempt(flow, disc)
+
+    def resolve(self, disc: Discretization, X: np.ndarray) -> tuple[np.ndarray, int, bool]:
+        """The steady state of a tightened problem from the last one: Newton, else the flow."""
+        settings = self.problem.solver
+        X_new, its, converged = newton_polish(disc, X, settings, self.check, 1e6)
+        if converged:
+            return X_new, its, True
+        flow = integrate_flow(disc, X, settings, should_stop=self.should_stop,
+                              deadline=self.deadline)
+        if flow.status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
+            raise _Stopped(flow.status, flow.message.replace('during the flow',
+                                                             'while tightening the plan'))
+        return flow.curve, its + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
+
+    def result(self, attempt: _Attempt, status: PlanStatus, message: str, t_start: float,
+               success: bool = False, **fields: Any) -> PlanResult:
+        """A PlanResult with the attempt's flow statistics and curve."""
+        flow, model, settings = attempt.flow, self.model, self.problem.solver
+        system = self.problem.system
+        stats = {
             's_final': flow.s_final,
             'steps': flow.steps,
             'rhs_evaluations': flow.rhs_evaluations,
@@ -168,40 +247,80 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
             'polish_restarts': flow.polish_restarts,
             'residual': flow.residual,
             'action': flow.action,
-        },
-    )
-    if status < 0 or status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
-        return PlanResult(success=False, status=status, message=flow.message,
-                          solve_seconds=time.monotonic() - t_start, **common)
-    check_invertible(model, flow.curve, grid, 'final')
-    ex = extract(disc, flow.curve, settings.substeps)
-    held = ~np.array(problem.goal_free)
-    miss = np.abs(ex.states[-1] - np.array(problem.goal))[held]
-    endpoint_error = float(np.max(miss, initial=0.0))
-    message = flow.message
-    if not np.isfinite(endpoint_error) or not np.isfinite(ex.energy):
-        status = PlanStatus.DIVERGED
-        message = (f'{message}; the integrated path is not finite (the dynamics blow up along '
-                   'the extracted control): try a shorter terminal_time, another goal or a '
-                   'larger penalty')
-    elif endpoint_error > settings.endpoint_tolerance:
-        status = PlanStatus.ENDPOINT_MISSED
-        hint = ('a larger penalty, a longer s_max or another terminal_time guess'
-                if problem.free_terminal_time else
-                'a longer terminal_time (the goal may be unreachable in this time), '
-                'free_terminal_time: true, or a larger penalty')
-        message = (f'{message}; the integrated path misses the goal by {endpoint_error:.3g} '
-                   f'(tolerance {settings.endpoint_tolerance:g}): try {hint}')
-    return PlanResult(
-        success=status >= 0,
-        status=status,
-        message=message,
-        terminal_time=ex.terminal_time,
-        energy=ex.energy,
-        endpoint_error=endpoint_error,
-        time=ex.time,
-        states=ex.states,
-        controls=ex.controls,
-        solve_seconds=time.monotonic() - t_start,
-        **common,
-    )
+            'stages': [st.as_dict() for st in attempt.stages],
+        }
+        fields.setdefault('curve', flow.curve)
+        return PlanResult(
+            success=success, status=status, message=message,
+            state_names=system.states, control_names=system.controls,
+            action_history=flow.action_history, settings=settings.as_dict(),
+            curve_names=model.names, stats=stats,
+            solve_seconds=time.monotonic() - t_start, **fields)
+
+    def finish(self, attempt: _Attempt, restarted: str, t_start: float) -> PlanResult:
+        """Tighten a settled attempt until the integrated path meets the tolerance (S4)."""
+        flow, problem, model = attempt.flow, self.problem, self.model
+        settings = problem.solver
+        status = flow.status
+        if status < 0 or status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
+            return self.result(attempt, status, flow.message + restarted, t_start)
+        check_invertible(model, flow.curve, attempt.disc.grid, 'final')
+        held = ~np.array(problem.goal_free)
+
+        def on_stage(stage: Stage, disc: Discretization, X: np.ndarray) -> None:
+            attempt.stages.append(stage)
+            if len(attempt.stages) > 1:
+                self.snapshot(disc, flow.s_final, disc.action(X), X, len(attempt.stages) - 1)
+
+        try:
+            out = tighten(attempt.disc, flow.curve, np.array(problem.goal), held, settings,
+                          lambda N: fixed_mask(problem, model, N), self.check,
+                          self.limits_penalty, self.resolve, on_stage)
+        except _Stopped as stop:
+            return self.result(attempt, stop.status, stop.message, t_start)
+        message = flow.message + restarted + _stages_note(attempt.stages)
+        curve = dict(curve=out.curve)
+        if out.extraction is None or out.diverged_at is not None:
+            at = '' if out.diverged_at is None else f' from t = {out.diverged_at:.3g}'
+            return self.result(attempt, PlanStatus.DIVERGED, (
+                f'{message}; the integrated path is not finite{at} (the dynamics blow up or '
+                'leave their domain along the extracted control): try a shorter '
+                'terminal_time, another goal or an initial_curve that stays in the domain'),
+                t_start, **curve)
+        ex = out.extraction
+        if not out.met:
+            status = PlanStatus.ENDPOINT_MISSED
+            message = (f'{message}; the integrated path misses the goal by '
+                       f'{out.endpoint_error:.3g} (tolerance {settings.tolerance:g}), stopped by '
+                       f'{out.why_stopped}: {_miss_hint(problem)}')
+        elif status == PlanStatus.MAX_S_REACHED and len(attempt.stages) > 1:
+            status = PlanStatus.CONVERGED  # the stages' polish found the steady state
+        check_invertible(model, out.curve, out.disc.grid, 'final')
+        return self.result(
+            attempt, status, message, t_start, out.met, terminal_time=ex.terminal_time,
+            energy=ex.energy, endpoint_error=out.endpoint_error, time=ex.time, states=ex.states,
+            controls=ex.controls, **curve)
+
+
+class _Stopped(Exception):
+    """Cancellation or the time limit, raised inside the stages."""
+
+    def __init__(self, status: PlanStatus, message: str):
+        super().__init__(message)
+        self.status, self.message = status, message
+
+
+def _stages_note(stages: list) -> str:
+    """What the stages after the flow did, for the message."""
+    if len(stages) <= 1:
+        return ''
+    last = stages[-1]
+    return (f'; {len(stages) - 1} tightening stage(s) to penalty {last.penalty:g}, '
+            f'{last.grid_points} grid points')
+
+
+def _miss_hint(problem: Problem) -> str:
+    if problem.free_terminal_time:
+        return 'try another terminal_time guess or an initial_curve'
+    return ('the goal may be unreachable in this time: try a longer terminal_time or '
+            'free_terminal_time: true')

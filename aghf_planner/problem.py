@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from .errors import LimitExceededError, ProblemError, shown_list
-from .settings import INTEGRATOR_NAMES, FlowForm, SolverSettings
+from .settings import ENFORCE_NAMES, INTEGRATOR_NAMES, RENAMED, FlowForm, SolverSettings
 from .systems import System, get_system
 
 PROBLEM_KEYS = frozenset({
@@ -156,6 +156,7 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
         value = {}
     if not isinstance(value, Mapping):
         raise ProblemError('solver: expected a mapping of settings')
+    value = {RENAMED.get(k, k): v for k, v in value.items()}
     defaults = SolverSettings()
     known = set(defaults.as_dict())
     unknown = set(map(str, value)) - known
@@ -193,6 +194,10 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
             f'solver.integrator: {settings.integrator!r} is not one of '
             f'{", ".join(INTEGRATOR_NAMES)}'
         )
+    if settings.enforce not in ENFORCE_NAMES:
+        raise ProblemError(
+            f'solver.enforce: {settings.enforce!r} is not one of {", ".join(ENFORCE_NAMES)}'
+        )
     if settings.grid_points < 3:
         raise ProblemError(f'solver.grid_points: at least 3, got {settings.grid_points}')
     if settings.grid_points > limits.max_grid_points:
@@ -200,6 +205,13 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
             f'solver.grid_points: {settings.grid_points} is over the limit '
             f'{limits.max_grid_points}'
         )
+    if settings.max_grid_points > limits.max_grid_points:
+        if 'max_grid_points' in out:
+            raise LimitExceededError(
+                f'solver.max_grid_points: {settings.max_grid_points} is over the limit '
+                f'{limits.max_grid_points}'
+            )
+        settings = replace(settings, max_grid_points=limits.max_grid_points)
     if settings.s_max > limits.max_s_max:
         raise LimitExceededError(f'solver.s_max: {settings.s_max:g} is over the limit '
                                  f'{limits.max_s_max:g}')

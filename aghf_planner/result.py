@@ -25,6 +25,8 @@ class Snapshot:
     time: np.ndarray
     states: np.ndarray
     terminal_time: float
+    stage: int = 0
+    """0 during the flow, then the number of the tightening stage (see stages.py)."""
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,11 @@ class FlowForm(str, enum.Enum):
 
 
 INTEGRATOR_NAMES = ('BDF', 'Radau')
+ENFORCE_NAMES = ('multipliers', 'penalty')
+"""How the adaptive stages make the curve obey the dynamics: augmented-Lagrangian multiplier
+updates at the given penalty (raised only when they stall), or the penalty alone raised tenfold."""
+RENAMED = {'endpoint_tolerance': 'tolerance'}
+"""Settings that were renamed: the old name is still read."""
 
 
 @dataclass(frozen=True)
@@ -32,7 +37,11 @@ class SolverSettings:
     polish: bool = True
     polish_tol: float = 1e-8
     polish_max_iter: int = 50
-    endpoint_tolerance: float = 0.1
+    tolerance: float = 1e-3
+    enforce: str = 'multipliers'
+    max_stages: int = 12
+    max_grid_points: int = 1600
+    max_restarts: int = 4
     substeps: int = 1
     snapshots: int = 50
 

@@ -8,6 +8,8 @@ in YAML, so every system goes through one code path.
 from __future__ import annotations
 
 import functools
+import itertools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -235,27 +237,49 @@ def get_system(spec: str | Mapping[str, Any]) -> System:
     raise UnknownSystemError(_unknown_message(spec))
 
 
-def complement_columns(system: System, x0: np.ndarray) -> tuple[int, ...]:
-    """Which unit vectors e_i, projected off span F(x0), make the best complement (step S1).
+MAX_COMPLEMENT_CANDIDATES = 5000
+"""Unit-vector complements compared along the curve; beyond this many, QR pivoting picks one."""
 
-    Chosen by QR with column pivoting of the projector at ``x0``; empty when the definition
-    gives its own complement.
+
+def complement_columns(system: System, points: np.ndarray) -> tuple[int, ...]:
+    """Which unit vectors e_i make the complement F_c of F (step S1), chosen along a curve.
+
+    ``points`` (K x n) are the initial curve's states, both ends included. For a constant F any
+    independent choice serves everywhere (QR with column pivoting of the projector off span F).
+    For a state-dependent F, among the unit-vector sets, the one whose smallest
+    ``|det [F_c | F(x)]|`` over the points (F's columns normalised) is largest: a complement
+    valid along the whole motion, not only at the start. Empty when the definition gives its own.
     """
     if system.complement is not None:
         return ()
     from scipy.linalg import qr
 
     n, m = system.n, system.m
+    points = np.atleast_2d(np.asarray(points, dtype=float))
     with np.errstate(all='ignore'):
-        F0 = np.array(_inputs_function(system)(*(float(v) for v in x0)), dtype=float)
-    if not np.all(np.isfinite(F0)) or np.linalg.matrix_rank(F0) < m:
+        F = np.stack([np.array(_inputs_function(system)(*x), dtype=float) for x in points])
+    finite = np.all(np.isfinite(F), axis=(1, 2))
+    if not finite[0] or np.linalg.matrix_rank(F[0]) < m:
         raise SystemDefinitionError(
             'system.inputs: F(x) is not of full column rank at the start state; '
             'each control must move the state in a direction of its own'
         )
-    P0 = np.eye(n) - F0 @ np.linalg.pinv(F0)
+    P0 = np.eye(n) - F[0] @ np.linalg.pinv(F[0])
     _, _, piv = qr(P0, pivoting=True)
-    return tuple(sorted(int(i) for i in piv[: n - m]))
+    pivoted = tuple(sorted(int(i) for i in piv[: n - m]))
+    constant = not sympy.Matrix(system.inputs).free_symbols
+    if constant or math.comb(n, n - m) > MAX_COMPLEMENT_CANDIDATES:
+        return pivoted
+    F = F[finite]
+    F = F / np.maximum(np.linalg.norm(F, axis=1, keepdims=True), 1e-300)
+    best, best_score = pivoted, -1.0
+    for cols in itertools.combinations(range(n), n - m):
+        # det [E_c | F] is the minor of F on the rows not in cols, up to sign.
+        rows = [i for i in range(n) if i not in cols]
+        score = float(np.min(np.abs(np.linalg.det(F[:, rows, :]))))
+        if score > best_score * (1 + 1e-9) or (cols == pivoted and score >= best_score):
+            best, best_score = cols, score
+    return tuple(best)
 
 
 @functools.lru_cache(maxsize=64)

@@ -28,7 +28,7 @@ def test_example_writes_plan_json(tmp_path):
     assert data['terminal_time'] == pytest.approx(1.4072, rel=0.01)
     assert np.array(data['states']).shape == (len(data['time']), 3)
     assert data['settings']['penalty'] == 1000.0
-    assert 'T = 1.41' in r.stdout
+    assert 'T = 1.407' in r.stdout
 
 
 def test_plot_writes_the_figures(tmp_path):

@@ -184,9 +184,6 @@ def test_a_path_that_blows_up_in_finite_time_says_what_to_change(client):
         answer.error_msg)
 
 
-@pytest.mark.xfail(strict=True, reason='core: the path is integrated with math-module dynamics '
-                   '(extraction.integrate_path), whose OverflowError / ValueError becomes '
-                   '"internal error: math range error" (or "math domain error")')
 @pytest.mark.parametrize('drift, goal', [('exp(exp(x))', 3.0), ('log(x)', 1.0)],
                          ids=['overflow', 'domain'])
 def test_a_path_leaving_the_domain_of_the_drift_is_not_an_internal_error(client, drift, goal):
@@ -262,9 +259,6 @@ def _stuck_request(kind=PlanMotionService.Request):
                 goal=[1.0, 0.0], terminal_time=1.0, grid_points=30)
 
 
-@pytest.mark.xfail(strict=True, reason='core: the time limit is checked between integrator '
-                   'steps only (flow.py _FlowRun.check), not inside one: a drift singular on '
-                   'the curve (1/x from -1 to 1) keeps one BDF step going past the limit')
 def test_the_core_itself_stops_a_plan_at_its_time_limit():
     # In a SolverProcess, so that the test cannot hang: the process is killed 2 s after the
     # limit and says so; the core, stopping by itself, says 'during the flow'.

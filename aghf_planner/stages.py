@@ -1,0 +1,188 @@
+"""Adaptive accuracy: after the flow, tighten the problem until the integrated path meets the
+tolerance.
+
+The flow's steady state obeys the dynamics only up to the penalty (the curve slips by about
+``1/sqrt(penalty)`` in the uncontrolled directions) and to the grid (the midpoint rule against the
+true dynamics). Each stage measures the integrated path's endpoint error and removes the larger
+cause, warm-started from the last steady state so that the Newton polish needs a few iterations:
+an augmented-Lagrangian multiplier update (``Discretization.shift``, Kim & Park's EL-AGHF idea;
+the penalty is raised tenfold only when the updates stall) or, with ``enforce: penalty``, the
+penalty alone raised tenfold; or a finer grid, the curve interpolated onto it, when what remains is
+discretisation error.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .extraction import Extraction, PathDiverged, extract
+from .flow import Discretization
+from .settings import SolverSettings
+
+SLIP_SHARE = 0.2
+"""A stage enforces the dynamics while their slip accounts for this share of the endpoint error
+or more, else it refines the grid."""
+STALL = 0.25
+"""Multiplier updates that shrink the defect by less than this factor raise the penalty."""
+GRID_MARGIN = 0.3
+"""A refined grid aims at this fraction of the tolerance (the error falls as 1/N^2)."""
+MAX_GRID_FACTOR = 4.0
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of a plan: what it did, on which grid and penalty, and the error it left."""
+
+    kind: str
+    penalty: float
+    grid_points: int
+    endpoint_error: float
+    defect: float
+    newton_iterations: int
+    seconds: float
+
+    def as_dict(self) -> dict:
+        """A JSON-able mapping (stats, the recording, the action feedback)."""
+        return {k: (float(v) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class Tightened:
+    """The outcome of :func:`tighten`: the last discretisation, curve and extraction."""
+
+    disc: Discretization
+    curve: np.ndarray
+    extraction: Extraction | None
+    endpoint_error: float
+    stages: tuple[Stage, ...]
+    met: bool
+    diverged_at: float | None = None
+    why_stopped: str = ''
+
+
+def endpoint_error(ex: Extraction, goal: np.ndarray, held: np.ndarray) -> float:
+    """The largest miss of the integrated path's end on the fixed goal components."""
+    return float(np.max(np.abs(ex.states[-1] - goal)[held], initial=0.0))
+
+
+def slip(disc: Discretization, X: np.ndarray) -> tuple[float, float]:
+    """The dynamics defect: its largest value and its integral over t (a bound on the drift
+    it causes, in the units of the state)."""
+    d = np.abs(disc.defect(X))
+    if d.size == 0:
+        return 0.0, 0.0
+    per_interval = np.max(d, axis=1)
+    return float(np.max(per_interval)), float(np.sum(disc.dt * per_interval))
+
+
+def refine_grid(disc: Discretization, X: np.ndarray, N: int,
+                fixed_mask: Callable[[int], np.ndarray]) -> tuple[Discretization, np.ndarray]:
+    """The curve and the multipliers interpolated onto ``N`` equally spaced nodes."""
+    grid = np.linspace(disc.grid[0], disc.grid[-1], N)
+    X_new = np.column_stack([np.interp(grid, disc.grid, X[:, i]) for i in range(disc.n)])
+    X_new[0], X_new[-1] = X[0], X[-1]
+    new = Discretization(disc.model, grid, fixed_mask(N), _penalty(disc))
+    new.d = disc.d.copy()
+    mid_old = (disc.grid[:-1] + disc.grid[1:]) / 2
+    mid_new = (grid[:-1] + grid[1:]) / 2
+    for i in range(disc.n):
+        new.shift[:, i] = np.interp(mid_new, mid_old, disc.shift[:, i])
+    return new, X_new
+
+
+def tighten(
+    disc: Discretization,
+    X: np.ndarray,
+    goal: np.ndarray,
+    held: np.ndarray,
+    settings: SolverSettings,
+    fixed_mask: Callable[[int], np.ndarray],
+    check: Callable[[], None],
+    max_penalty: float,
+    resolve: Callable[[Discretization, np.ndarray], tuple[np.ndarray, int, bool]],
+    on_stage: Callable[[Stage, Discretization, np.ndarray], None] | None = None,
+) -> Tightened:
+    """Stages until the integrated path meets ``settings.tolerance`` on the held goal entries.
+
+    Bounded by ``settings.max_stages``, ``settings.max_grid_points``, ``max_penalty`` and the
+    caller's ``check`` (cancellation, time limit). ``resolve(disc, X)`` finds the steady state of
+    the tightened problem from the last one: ``(curve, iterations, converged)``. ``on_stage`` sees
+    every stage's result.
+    """
+    stages: list[Stage] = []
+    kind, its, last_defect = 'flow', 0, np.inf
+    t0 = time.monotonic()
+    while True:
+        try:
+            ex = extract(disc, X, settings.substeps)
+        except PathDiverged as exc:
+            return Tightened(disc, X, None, np.inf, tuple(stages), False, exc.time)
+        err = endpoint_error(ex, goal, held)
+        defect, drift = slip(disc, X)
+        stages.append(Stage(kind, _penalty(disc), disc.N, err, defect, its,
+                            time.monotonic() - t0))
+        if on_stage is not None:
+            on_stage(stages[-1], disc, X)
+        if not np.isfinite(err) or not np.isfinite(ex.energy):
+            return Tightened(disc, X, ex, err, tuple(stages), False, float(ex.time[-1]))
+        if err <= settings.tolerance:
+            return Tightened(disc, X, ex, err, tuple(stages), True)
+        why = _next_stage_refused(len(stages), settings)
+        if why:
+            return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=why)
+        check()
+        t0 = time.monotonic()
+        if drift >= SLIP_SHARE * err and defect > 0:
+            new_disc, new_X = disc.copy(), X
+            kind = _enforce(new_disc, X, settings, defect, last_defect, max_penalty)
+            if kind is None:
+                return Tightened(disc, X, ex, err, tuple(stages), False,
+                                 why_stopped=f'the penalty limit ({max_penalty:g})')
+            last_defect = defect
+        else:
+            N = _finer(disc.N, err, settings)
+            if N is None:
+                return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=(
+                    f'the grid-point limit ({settings.max_grid_points})'))
+            new_disc, new_X = refine_grid(disc, X, N, fixed_mask)
+            kind = 'grid'
+        new_X, its, converged = resolve(new_disc, new_X)
+        if not converged:
+            return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=(
+                f'a {kind} stage that did not settle'))
+        disc, X = new_disc, new_X
+
+
+def _penalty(disc: Discretization) -> float:
+    return float(disc.d[0]) if disc.model.n_penalised else 1.0
+
+
+def _next_stage_refused(done: int, settings: SolverSettings) -> str:
+    return f'the stage limit ({settings.max_stages})' if done > settings.max_stages else ''
+
+
+def _enforce(disc: Discretization, X: np.ndarray, settings: SolverSettings, defect: float,
+             last_defect: float, max_penalty: float) -> str | None:
+    """Make the next steady state obey the dynamics better; the stage's kind, or None."""
+    k = disc.model.n_penalised
+    raise_penalty = settings.enforce == 'penalty' or defect > STALL * last_defect
+    if raise_penalty:
+        if disc.d[0] * 10 > max_penalty:
+            return None
+        disc.d[:k] *= 10
+    if settings.enforce == 'multipliers':
+        disc.shift[:, :k] -= disc.defect(X)
+        return 'penalty+multipliers' if raise_penalty else 'multipliers'
+    return 'penalty'
+
+
+def _finer(N: int, err: float, settings: SolverSettings) -> int | None:
+    """Grid points for the next stage (the error falls as 1/N^2), or None past the limit."""
+    if N >= settings.max_grid_points:
+        return None
+    factor = min(max(np.sqrt(err / (GRID_MARGIN * settings.tolerance)), 1.5), MAX_GRID_FACTOR)
+    return int(min(np.ceil((N - 1) * factor) + 1, settings.max_grid_points))
