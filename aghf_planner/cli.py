@@ -8,11 +8,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +17,9 @@ import numpy as np
 from .console import ArgumentParser, UsageError, console_main
 from .errors import ProblemError
 from .planner import plan
-from .problem import EXAMPLES, Problem, load_problem
+from .problem import EXAMPLES, load_problem
 from .result import PlanResult, Snapshot
+from .sweep import sweep_terminal_time
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--plot', metavar='DIR', help='write PNG figures into DIR')
     p.add_argument('--mcap', metavar='FILE', help='record the s-evolution to this MCAP file')
     p.add_argument('--sweep-terminal-time', metavar='T1:T2:K',
-                   help='also plan with fixed T at K values in [T1, T2] (worker processes)')
+                   help='also plan with fixed T at K values in [T1, T2], by continuation '
+                        'in T from the plan (one family of solutions)')
     p.add_argument('--timeout', type=float, help='wall-clock limit of one plan, seconds')
     p.add_argument('--quiet', action='store_true', help='print nothing on success')
     return p
@@ -52,21 +51,6 @@ def _sweep_spec(text: str) -> np.ndarray:
     if not (0 < t1 < t2 and np.isfinite(t2) and 2 <= k <= 200):
         raise UsageError('--sweep-terminal-time: need 0 < T1 < T2 and 2 <= K <= 200')
     return np.linspace(t1, t2, k)
-
-
-def _fixed_time_plan(problem: Problem) -> tuple[float, float, float, bool]:
-    """One sweep point (runs in a worker process)."""
-    r = plan(problem)
-    return problem.terminal_time, r.energy, r.endpoint_error, r.success
-
-
-def sweep_terminal_time(problem: Problem, times: Sequence[float], workers: int | None = None
-                        ) -> list[tuple[float, float, float, bool]]:
-    """Plan ``problem`` with fixed T at each of ``times``, in parallel worker processes."""
-    problems = [replace(problem, free_terminal_time=False, terminal_time=float(t))
-                for t in times]
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        return list(pool.map(_fixed_time_plan, problems))
 
 
 def summary(result: PlanResult) -> str:
@@ -120,19 +104,17 @@ def run(argv: Sequence[str] | None = None) -> int:
 
         files = write_plots(result, snapshots, args.plot)
         if sweep is not None:
-            points = sweep_terminal_time(problem, sweep)
+            points = sweep_terminal_time(problem, sweep, result, args.timeout)
             files.append(plot_energy_sweep(
-                [p[0] for p in points], [p[1] for p in points],
-                result.terminal_time if problem.free_terminal_time else None,
-                result.energy if problem.free_terminal_time else None,
+                points, result if problem.free_terminal_time else None,
                 Path(args.plot) / 'energy_vs_terminal_time.png'))
             sweep = None
         if not args.quiet:
             print(f'plots: {", ".join(str(f) for f in files)}')
     if sweep is not None:
-        for t, e, err, ok in sweep_terminal_time(problem, sweep):
-            print(f'T = {t:.4g}  E = {e:.6g}  endpoint error = {err:.3g}  '
-                  f'{"ok" if ok else "failed"}')
+        for point in sweep_terminal_time(problem, sweep, result, args.timeout):
+            print(f'T = {point.terminal_time:.4g}  E = {point.energy:.6g}  endpoint error = '
+                  f'{point.endpoint_error:.3g}  {"ok" if point.success else "failed"}')
     return 0 if result.success else 1
 
 

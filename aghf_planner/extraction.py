@@ -10,6 +10,7 @@ exactly that interpolant (RK4 with a few substeps per interval), from the curve'
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,29 +81,32 @@ def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndar
                    substeps: int = 1) -> np.ndarray:
     """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes.
 
-    ``dynamics`` is numpy code; overflow or a value outside its domain (log of a negative, ...)
-    gives non-finite states, which raise :class:`PathDiverged` instead of a math error.
+    ``dynamics`` is scalar (math-module) code, called on lists: the fastest for one path. A
+    value outside its domain (log of a negative, 1/0), an overflow or a non-finite state raise
+    :class:`PathDiverged` naming the time, instead of a math error.
     """
-    def f(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return np.array(dynamics(x, u), dtype=float)
-
     states = np.empty((len(time), len(x0)))
-    x = np.array(x0, dtype=float)
+    x = [float(v) for v in x0]
     states[0] = x
-    with np.errstate(all='ignore'):
-        for k in range(len(time) - 1):
-            t0, t1 = time[k], time[k + 1]
-            u0, du = controls[k], controls[k + 1] - controls[k]
-            h = (t1 - t0) / substeps
+    n = len(x)
+    for k in range(len(time) - 1):
+        t0, t1 = time[k], time[k + 1]
+        u0, u1 = controls[k], controls[k + 1]
+        h = (t1 - t0) / substeps
+        try:
             for j in range(substeps):
                 a = j / substeps
-                ub = u0 + (a + 0.5 / substeps) * du
-                k1 = f(x, u0 + a * du)
-                k2 = f(x + 0.5 * h * k1, ub)
-                k3 = f(x + 0.5 * h * k2, ub)
-                k4 = f(x + h * k3, u0 + (a + 1.0 / substeps) * du)
-                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            if not np.all(np.isfinite(x)):
-                raise PathDiverged(float(t0))
-            states[k + 1] = x
+                ua = [float(v) for v in u0 + a * (u1 - u0)]
+                ub = [float(v) for v in u0 + (a + 0.5 / substeps) * (u1 - u0)]
+                uc = [float(v) for v in u0 + (a + 1.0 / substeps) * (u1 - u0)]
+                k1 = dynamics(x, ua)
+                k2 = dynamics([x[i] + 0.5 * h * k1[i] for i in range(n)], ub)
+                k3 = dynamics([x[i] + 0.5 * h * k2[i] for i in range(n)], ub)
+                k4 = dynamics([x[i] + h * k3[i] for i in range(n)], uc)
+                x = [x[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(n)]
+        except (ArithmeticError, ValueError):
+            raise PathDiverged(float(t0)) from None
+        states[k + 1] = x
+        if not all(map(math.isfinite, x)):
+            raise PathDiverged(float(t0))
     return states

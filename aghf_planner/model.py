@@ -192,7 +192,8 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
         drift=_with_derivatives(list(h), (len(x),), x),
         fbar_terms=_with_derivatives(list(fbar), fbar.shape, x),
         closed_form=_closed_form(fbar, h, x),
-        dynamics=sympy.lambdify([list(system.symbols), u], list(f_true), modules='numpy'),
+        dynamics=sympy.lambdify([list(system.symbols), u], list(f_true),
+                                modules=['math', 'numpy']),
     )
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -16,6 +17,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .result import PlanResult, Snapshot  # noqa: E402
+
+if TYPE_CHECKING:
+    from .sweep import SweepPoint
 
 FIGSIZE = (8.0, 6.0)
 DPI = 100
@@ -123,13 +127,21 @@ def plot_action(history: np.ndarray, path: Path) -> Path:
     return _save(fig, path)
 
 
-def plot_energy_sweep(times: Sequence[float], energies: Sequence[float], free_t: float | None,
-                      free_e: float | None, path: Path) -> Path:
-    """Energy against fixed terminal time, with the free-terminal-time plan marked (Fig. 3)."""
+def plot_energy_sweep(points: Sequence[SweepPoint], free: PlanResult | None, path: Path
+                      ) -> Path:
+    """Energy against fixed terminal time along one family, failed points marked, with the
+    free-terminal-time plan at its minimum (Fig. 3)."""
     fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
-    ax.plot(times, energies, 'ko-', label='fixed T')
-    if free_t is not None and free_e is not None and np.isfinite(free_e):
-        ax.plot([free_t], [free_e], 'r*', ms=15, label=f'free T: T = {free_t:.4f}')
+    ok = [p for p in points if p.success]
+    failed = [p for p in points if not p.success]
+    ax.plot([p.terminal_time for p in ok], [p.energy for p in ok], 'ko-', label='fixed T')
+    if failed:  # drawn at the top of the family's range: their energies mean nothing
+        top = max((p.energy for p in ok), default=1.0)
+        ax.plot([p.terminal_time for p in failed], [top] * len(failed), 'rx', ms=9,
+                label='fixed T: failed (no plan within the tolerance)')
+    if free is not None and free.success:
+        ax.plot([free.terminal_time], [free.energy], 'r*', ms=15,
+                label=f'free T: T = {free.terminal_time:.4f}')
     ax.set_xlabel('T')
     ax.set_ylabel('E')
     ax.set_title('energy against terminal time')

@@ -256,6 +256,9 @@ def complement_columns(system: System, points: np.ndarray) -> tuple[int, ...]:
 
     n, m = system.n, system.m
     points = np.atleast_2d(np.asarray(points, dtype=float))
+    constant = not _inputs_vary(system)
+    if constant:
+        points = points[:1]
     with np.errstate(all='ignore'):
         F = np.stack([np.array(_inputs_function(system)(*x), dtype=float) for x in points])
     finite = np.all(np.isfinite(F), axis=(1, 2))
@@ -267,7 +270,6 @@ def complement_columns(system: System, points: np.ndarray) -> tuple[int, ...]:
     P0 = np.eye(n) - F[0] @ np.linalg.pinv(F[0])
     _, _, piv = qr(P0, pivoting=True)
     pivoted = tuple(sorted(int(i) for i in piv[: n - m]))
-    constant = not sympy.Matrix(system.inputs).free_symbols
     if constant or math.comb(n, n - m) > MAX_COMPLEMENT_CANDIDATES:
         return pivoted
     F = F[finite]
@@ -280,6 +282,12 @@ def complement_columns(system: System, points: np.ndarray) -> tuple[int, ...]:
         if score > best_score * (1 + 1e-9) or (cols == pivoted and score >= best_score):
             best, best_score = cols, score
     return tuple(best)
+
+
+@functools.lru_cache(maxsize=64)
+def _inputs_vary(system: System) -> bool:
+    """Whether F depends on the state."""
+    return bool(sympy.Matrix(system.inputs).free_symbols)
 
 
 @functools.lru_cache(maxsize=64)

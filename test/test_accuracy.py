@@ -1,0 +1,112 @@
+"""Right without tuning: default settings meet the tolerance, or the plan says it could not.
+
+References are independent of the planner: the paper's parallel-parking optimum from a PMP
+shooting solve (bench/collocation.py's docstring), analytic optima, and the integrated path
+recomputed here with scipy's solve_ivp from the returned controls.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import aghf_planner as ap
+from aghf_planner.sweep import sweep_terminal_time
+
+PARKING_T, PARKING_E = 1.406996, 21.160663  # the local optimum (PMP shooting)
+
+
+def integrate_controls(result: ap.PlanResult, f) -> np.ndarray:
+    """The returned controls (linear between nodes) through ``f(x, u)`` by solve_ivp."""
+    def rhs(t, x):
+        u = [np.interp(t, result.time, result.controls[:, j])
+             for j in range(result.controls.shape[1])]
+        return f(x, u)
+
+    sol = solve_ivp(rhs, (result.time[0], result.time[-1]), result.states[0], rtol=1e-10,
+                    atol=1e-12, max_step=float(np.min(np.diff(result.time))))
+    return sol.y[:, -1]
+
+
+def unicycle(x, u):
+    return [np.cos(x[2]), np.sin(x[2]), u[0]]
+
+
+@pytest.mark.parametrize('guess', [0.7, 2.0, 6.0, 10.0, 11.3])
+def test_parking_reaches_the_papers_optimum_from_any_guess(guess):
+    # 10 is the paper's own T_g; from 8 up the flow runs away to ever wider loops and the
+    # planner restarts from halved guesses.
+    r = ap.plan({**ap.EXAMPLES['parallel_parking'], 'terminal_time': guess})
+    assert r.success and r.status is ap.PlanStatus.CONVERGED, r.message
+    assert r.terminal_time == pytest.approx(PARKING_T, rel=2e-3)
+    assert r.energy == pytest.approx(PARKING_E, rel=5e-3)
+    tol = r.settings['tolerance']
+    assert r.endpoint_error <= tol
+    assert np.max(np.abs(integrate_controls(r, unicycle) - [0, 1, 0])) <= 1.5 * tol
+
+
+def test_a_runaway_guess_is_restarted_and_says_so():
+    r = ap.plan({**ap.EXAMPLES['parallel_parking'], 'terminal_time': 10.0})
+    assert 'ran away' in r.message and 'restarted from terminal_time 5' in r.message
+
+
+def test_a_free_time_problem_without_a_minimum_fails_clearly():
+    # A rest-to-rest double integrator has E = 12 / T^3: no minimum, whatever the guess.
+    r = ap.plan({'system': 'double_integrator', 'start': [0, 0], 'goal': [1, 0],
+                 'terminal_time': 2.0, 'free_terminal_time': True})
+    assert not r.success and r.status is ap.PlanStatus.MAX_S_REACHED
+    assert 'runs away' in r.message and 'guesses 2, 1, 0.5' in r.message
+
+
+@pytest.mark.parametrize('goal, T', [([5.0, 0.0, 0.0], 1.0), ([0.0, 1.0, 0.0], 1.0)],
+                         ids=['too far', 'too tight'])
+def test_an_unreachable_fixed_time_goal_is_never_converged(goal, T):
+    # The unicycle moves at unit speed: 5 m in 1 s, or a sideways shift of 1 with the path
+    # length 1, cannot be done; the plan must not claim it.
+    r = ap.plan({'system': 'unicycle', 'start': [0, 0, 0], 'goal': goal, 'terminal_time': T},
+                timeout=30)
+    assert not r.success and r.status is ap.PlanStatus.ENDPOINT_MISSED, r.message
+    assert 'misses the goal' in r.message and 'terminal_time' in r.message
+    assert r.time.size and r.endpoint_error > r.settings['tolerance']  # the path still comes
+
+
+@pytest.mark.parametrize('enforce', ['multipliers', 'penalty'])
+def test_both_ways_of_enforcing_the_dynamics_meet_the_tolerance(enforce):
+    r = ap.plan('parallel_parking', enforce=enforce)
+    assert r.success, r.message
+    assert r.endpoint_error <= r.settings['tolerance']
+    assert r.energy == pytest.approx(PARKING_E, rel=5e-3)
+    kinds = {stage['kind'] for stage in r.stats['stages'][1:]}
+    assert kinds and all(enforce in kind for kind in kinds)
+
+
+def test_a_tighter_tolerance_refines_the_grid():
+    r = ap.plan('parallel_parking', tolerance=1e-5)
+    assert r.success, r.message
+    assert r.endpoint_error <= 1e-5
+    assert any(stage['kind'] == 'grid' for stage in r.stats['stages'])
+    assert len(r.time) > 100 and r.energy == pytest.approx(PARKING_E, rel=1e-3)
+
+
+def test_the_old_endpoint_tolerance_key_is_read_as_tolerance():
+    problem = ap.load_problem({**ap.EXAMPLES['parallel_parking'],
+                               'solver': {'endpoint_tolerance': 0.02}})
+    assert problem.solver.tolerance == 0.02
+
+
+def test_the_energy_sweep_follows_one_family_with_the_free_plan_at_its_minimum():
+    problem = ap.load_problem('parallel_parking')
+    free = ap.plan(problem)
+    points = sweep_terminal_time(problem, np.linspace(1.2, 2.4, 7), free)
+    assert all(p.success for p in points), [p.message for p in points if not p.success]
+    energies = np.array([p.energy for p in points])
+    # One family: no jump between basins (planned from the straight line, E went 22 -> 82).
+    assert np.max(np.abs(np.diff(energies))) < 0.2 * np.min(energies)
+    assert free.energy <= np.min(energies) + 1e-6
+
+
+def test_a_failed_sweep_point_is_marked_and_the_walk_goes_on():
+    problem = ap.load_problem('parallel_parking')
+    points = sweep_terminal_time(problem, [1.0, 1.4, 1.8], ap.plan(problem))
+    assert [p.success for p in points] == [False, True, True]  # T = 1 is infeasible
