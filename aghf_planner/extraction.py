@@ -32,17 +32,11 @@ class Extraction:
 def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extraction:
     """Controls at the nodes in true time, T, E and the integrated path for curve ``X``."""
     model = disc.model
-    n = model.system.n
-    w = disc.residual(X)
-    c = w[:, model.control_slice]
-    if model.free_terminal_time:
-        u_mid = c / ((X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2)[:, None]
-    else:
-        u_mid = c
-    time = disc.true_time(X)
+    time, u_mid, _ = _true_inputs(disc, X)
+    c = disc.residual(X)[:, model.control_slice]
     energy = float(np.sum(disc.dt * np.sum(c**2, axis=1)))
     controls = _nodal(time, u_mid)
-    states = integrate_path(model.dynamics, X[0, :n], time, controls, substeps)
+    states = integrate_path(model.dynamics, X[0, : model.system.n], time, controls, substeps)
     return Extraction(
         time=time,
         controls=controls,
@@ -50,6 +44,31 @@ def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extractio
         terminal_time=float(time[-1]),
         energy=energy,
     )
+
+
+def slip_path_end(disc: Discretization, X: np.ndarray, substeps: int = 1) -> np.ndarray:
+    """The end of the path driven by the controls *and* the curve's slip ``F_c c``.
+
+    That path follows the curve but for the discretisation, so its miss of the goal is the
+    discretisation error, and its distance to the integrated path is what the slip costs.
+    """
+    model = disc.model
+    time, u_mid, c_mid = _true_inputs(disc, X)
+    inputs = _nodal(time, np.hstack([u_mid, c_mid]))
+    return integrate_path(model.slip_dynamics, X[0, : model.system.n], time, inputs,
+                          substeps)[-1]
+
+
+def _true_inputs(disc: Discretization, X: np.ndarray):
+    """Node times, the controls and the complement's slip per interval, in true time."""
+    model = disc.model
+    w = disc.residual(X)
+    c = w[:, model.control_slice]
+    slip = w[:, : model.system.n - model.system.m]
+    if model.free_terminal_time:  # dx/dtau = h + F (c / a) + F_c (slip / a^2)
+        a = ((X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2)[:, None]
+        c, slip = c / a, slip / a**2
+    return disc.true_time(X), c, slip
 
 
 def _nodal(time: np.ndarray, u_mid: np.ndarray) -> np.ndarray:

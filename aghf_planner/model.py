@@ -78,6 +78,7 @@ class FlowModel:
     drift: tuple[ArrayFunction, ArrayFunction, ArrayFunction]
     fbar_terms: tuple[ArrayFunction, ArrayFunction, ArrayFunction]
     dynamics: Callable[..., list]
+    slip_dynamics: Callable[..., list]
     closed_form: tuple[ArrayFunction, ArrayFunction, ArrayFunction] | None = None
 
     @property
@@ -165,6 +166,7 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
     h = sympy.Matrix(system.drift)
     F = sympy.Matrix(system.inputs)
     Fc = complement_matrix(system, columns)
+    Fc_true = Fc
     n, m = system.n, system.m
     names = system.states
     if free_terminal_time:
@@ -182,6 +184,7 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
     fbar = sympy.Matrix.hstack(Fc, F)
     n_pen = Fc.shape[1]
     u = [sympy.Symbol(f'{_INTERNAL}u{i}', real=True) for i in range(m)]
+    c = [sympy.Symbol(f'{_INTERNAL}c{i}', real=True) for i in range(n - m)]
     f_true = sympy.Matrix(system.drift) + sympy.Matrix(system.inputs) * sympy.Matrix(u)
     return FlowModel(
         system=system,
@@ -194,6 +197,9 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
         closed_form=_closed_form(fbar, h, x),
         dynamics=sympy.lambdify([list(system.symbols), u], list(f_true),
                                 modules=['math', 'numpy']),
+        slip_dynamics=sympy.lambdify([list(system.symbols), u + c],
+                                     list(f_true + Fc_true * sympy.Matrix(c)),
+                                     modules=['math', 'numpy']),
     )
 
 

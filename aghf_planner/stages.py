@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .extraction import Extraction, PathDiverged, extract
+from .extraction import Extraction, PathDiverged, extract, integrate_path, slip_path_end
 from .flow import Discretization
 from .settings import SolverSettings
 
@@ -136,7 +136,7 @@ def tighten(
             return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=why)
         check()
         t0 = time.monotonic()
-        if drift >= SLIP_SHARE * err and defect > 0:
+        if _enforce_next(disc, X, ex, goal, held, defect, settings.substeps):
             new_disc, new_X = disc.copy(), X
             kind = _enforce(new_disc, X, settings, defect, last_defect, max_penalty)
             if kind is None:
@@ -144,6 +144,15 @@ def tighten(
                                  why_stopped=f'the penalty limit ({max_penalty:g})')
             last_defect = defect
         else:
+            corrected = correct_controls(disc.model.dynamics, ex, goal, held,
+                                         settings.tolerance, settings.substeps)
+            if corrected is not None:
+                err = endpoint_error(corrected, goal, held)
+                stages.append(Stage('shooting', _penalty(disc), disc.N, err, defect, 0,
+                                    time.monotonic() - t0))
+                if on_stage is not None:
+                    on_stage(stages[-1], disc, X)
+                return Tightened(disc, X, corrected, err, tuple(stages), True)
             N = _finer(disc.N, err, settings)
             if N is None:
                 return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=(
@@ -155,6 +164,75 @@ def tighten(
             return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=(
                 f'a {kind} stage that did not settle'))
         disc, X = new_disc, new_X
+
+
+def _enforce_next(disc: Discretization, X: np.ndarray, ex: Extraction, goal: np.ndarray,
+                  held: np.ndarray, defect: float, substeps: int) -> bool:
+    """Whether the next stage enforces the dynamics (else it refines the grid).
+
+    The path driven by the controls plus the curve's slip misses the goal only by the
+    discretisation; its distance to the integrated path is the slip's share of the miss.
+    """
+    if defect <= 0:
+        return False
+    with np.errstate(all='ignore'):
+        try:
+            end = slip_path_end(disc, X, substeps)
+        except PathDiverged:
+            return True
+    by_slip = float(np.max(np.abs(ex.states[-1] - end)[held], initial=0.0))
+    by_grid = float(np.max(np.abs(end - goal)[held], initial=0.0))
+    return not by_slip < by_grid
+
+
+SHOOTING_ITERATIONS = 3
+SHOOTING_STEP = 1e-6
+
+
+def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarray,
+                     tolerance: float, substeps: int) -> Extraction | None:
+    """The returned controls nudged so that the integrated path meets the goal: Newton on the
+    endpoint (single shooting), the nudge of least size in a smooth basis of ``n`` Legendre
+    polynomials per control. For a miss that is discretisation error (small, smooth); None when
+    it does not meet ``tolerance`` in a few iterations.
+    """
+    time, controls = ex.time, ex.controls.copy()
+    n = len(goal)
+    T = time[-1] - time[0]
+    r = 2 * (time - time[0]) / T - 1
+    basis = np.polynomial.legendre.legvander(r, n - 1)  # (K, n)
+    m = controls.shape[1]
+    end = ex.states[-1]
+    for _ in range(SHOOTING_ITERATIONS):
+        miss = (end - goal)[held]
+        if np.max(np.abs(miss), initial=0.0) <= 0.5 * tolerance:
+            break
+        scale = SHOOTING_STEP * max(1.0, float(np.max(np.abs(controls))))
+        S = np.empty((int(held.sum()), m * n))
+        for j in range(m):
+            for k in range(n):
+                trial = controls.copy()
+                trial[:, j] += scale * basis[:, k]
+                S[:, j * n + k] = (integrate_path(dynamics, ex.states[0], time, trial,
+                                                  substeps)[-1] - end)[held] / scale
+        alpha = np.linalg.lstsq(S, -miss, rcond=None)[0].reshape(m, n)
+        controls = controls + basis @ alpha.T
+        try:
+            states = integrate_path(dynamics, ex.states[0], time, controls, substeps)
+        except PathDiverged:
+            return None
+        end = states[-1]
+    else:
+        if np.max(np.abs(end - goal)[held], initial=0.0) > tolerance:
+            return None
+    if np.max(np.abs(end - goal)[held], initial=0.0) > tolerance:
+        return None
+    if end is ex.states[-1]:
+        return ex
+    dt = np.diff(time)[:, None]
+    u0, u1 = controls[:-1], controls[1:]
+    energy = float(np.sum(dt * (u0**2 + u0 * u1 + u1**2)) / 3)  # exact for linear segments
+    return Extraction(time, controls, states, ex.terminal_time, energy)
 
 
 def _penalty(disc: Discretization) -> float:
