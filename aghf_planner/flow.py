@@ -469,13 +469,19 @@ def newton_polish(
     options: SolverSettings,
     check: Callable[[], None],
     s_reached: float,
+    growth: float = 10.0,
+    max_iter: int | None = None,
+    on_step: Callable[[float, np.ndarray], None] | None = None,
 ) -> tuple[np.ndarray, int, bool]:
     """Newton's method on the discrete Euler-Lagrange equations ``grad A_h = 0``.
 
     Damped as ``(H + mu M) dX = -grad A_h``, an implicit-Euler step of the flow of length
     ``1/mu``, starting from ``mu = 1/s_reached``; ``mu`` follows the ratio of actual to predicted
     decrease of the action (a trust region), so the iterates follow the flow into the same local
-    minimum and end with Newton's quadratic convergence. Returns the curve, the iterations
+    minimum and end with Newton's quadratic convergence. From the initial curve itself (a tiny
+    ``s_reached``, a ``growth`` of the step of 2 a step) this is a pseudo-transient
+    continuation: implicit-Euler steps of the flow of growing length. Returns the curve, the
+    iterations
     and whether it converged.
     """
     free = disc.free
@@ -485,7 +491,8 @@ def newton_polish(
     mu = 1.0 / max(s_reached, 1e-6)
     scale = max(1.0, float(np.max(np.abs(X))))
     fresh = True
-    for it in range(1, options.polish_max_iter + 1):
+    max_iter = options.polish_max_iter if max_iter is None else max_iter
+    for it in range(1, max_iter + 1):
         check()
         if fresh:  # a rejected step leaves X, so its gradient and Hessian, as they were
             g, blocks = disc.gradient(X, with_hessian=True)
@@ -506,12 +513,15 @@ def newton_polish(
         fresh = rho > 0.1
         if fresh:
             X, A = X_new, A_new
+            if on_step is not None:
+                s_reached += 1.0 / mu if mu > 0 else np.inf
+                on_step(s_reached, X)
             if np.max(np.abs(step)) < options.polish_tol * scale:
                 return X, it, True
         if rho > 0.75:
-            mu = 0.0 if mu < 1e-4 else mu / 10
+            mu = 0.0 if mu < 1e-4 else mu / growth
         elif rho < 0.25:
             mu = max(4 * mu, 1e-2)
             if mu > 1e12:
                 return X, it, False
-    return X, options.polish_max_iter, False
+    return X, max_iter, False

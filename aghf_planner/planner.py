@@ -19,12 +19,18 @@ from .flow import CancelCheck, Discretization, FlowResult, integrate_flow, newto
 from .model import FlowModel, flow_model
 from .problem import Limits, Problem, load_problem
 from .result import PlanResult, PlanStatus, Snapshot
-from .stages import Stage, tighten
+from .stages import Stage, refine_grid, tighten
 from .systems import complement_columns
 
 log = logging.getLogger(__name__)
 
 SINGULAR_CONDITION = 1e10
+PTC_FIRST_STEP = 1e-5
+PTC_GROWTH = 2.0
+PTC_MAX_ITER = 60
+"""The coarse flow: implicit-Euler steps from s = 1e-5, doubled while the action falls as
+predicted, for at most 60 steps (the parking flow settles in about 40)."""
+SNAPSHOT_EVERY = 2
 
 
 def snapshot_schedule(count: int, s_max: float) -> tuple[float, ...]:
@@ -165,6 +171,15 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
     return run.finish(attempt, restarted, t_start)
 
 
+def _flow_result(status: PlanStatus, message: str, X: np.ndarray, history: list, steps: int,
+                 polish: int, residual: float) -> FlowResult:
+    """The FlowResult of the coarse-to-fine path."""
+    return FlowResult(status=status, message=message, curve=X, s_final=history[-1][0],
+                      action=history[-1][1], action_history=np.array(history), steps=steps,
+                      rhs_evaluations=0, jacobian_evaluations=steps + polish,
+                      polish_iterations=polish, residual=residual)
+
+
 def _time_guesses(problem: Problem) -> list[float]:
     """The terminal-time guesses tried in turn: the user's, then halved (free T only)."""
     if not problem.free_terminal_time:
@@ -205,12 +220,74 @@ class _Run:
             self.on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1]), stage))
 
     def attempt(self, problem: Problem) -> _Attempt:
-        """Flow the initial curve of ``problem`` to its steady state (S3)."""
+        """Flow the initial curve of ``problem`` to its steady state (S3).
+
+        First coarse to fine: implicit-Euler steps of growing length (pseudo-transient
+        continuation) on ``coarse_grid_points`` nodes pick the basin for a few ms, and Newton
+        finishes on the full grid; when that does not settle, the flow by scipy's integrator on
+        the full grid, as the paper's method describes.
+        """
         settings, model, grid = problem.solver, self.model, self.grid
         X0 = initial_curve(problem, model, grid)
         check_invertible(model, X0, grid, 'initial')
         disc = Discretization(model, grid, fixed_mask(problem, model, len(grid)),
                               settings.penalty)
+        if 3 <= settings.coarse_grid_points < len(grid):
+            fast = self.coarse_to_fine(problem, disc)
+            if fast is not None:
+                return fast
+        return self.full_flow(problem, disc, X0)
+
+    def coarse_to_fine(self, problem: Problem, disc: Discretization) -> _Attempt | None:
+        """Pseudo-transient continuation on a coarse grid, Newton on the full one; or None."""
+        settings, model = problem.solver, self.model
+        N = settings.coarse_grid_points
+        grid = np.linspace(disc.grid[0], disc.grid[-1], N)
+        coarse = Discretization(model, grid, fixed_mask(problem, model, N), settings.penalty)
+        X = initial_curve(problem, model, grid)
+        history = [(0.0, coarse.action(X))]
+        self.snapshot_on(disc, 0.0, history[0][1], X)
+
+        def on_step(s: float, X: np.ndarray) -> None:
+            history.append((s, coarse.action(X)))
+            if len(history) % SNAPSHOT_EVERY == 0:
+                self.snapshot_on(disc, s, history[-1][1], X)
+
+        try:
+            X, its, converged = newton_polish(coarse, X, settings, self.check, PTC_FIRST_STEP,
+                                              PTC_GROWTH, PTC_MAX_ITER, on_step)
+            if not converged:
+                return None
+            _, X = refine_grid(coarse, X, disc.N, lambda n: fixed_mask(problem, model, n))
+            X, its_fine, converged = newton_polish(disc, X, settings, self.check, 1e6)
+        except _Stopped as stop:
+            flow = _flow_result(stop.status, stop.message.replace('while tightening the plan',
+                                                                  'during the flow'),
+                                X, history, 0, 0, np.nan)
+            return _Attempt(flow, disc)
+        if not converged:
+            return None
+        s, action = history[-1][0], disc.action(X)
+        history.append((s, action))
+        self.snapshot(disc, s, action, X)
+        g = disc.gradient(X).ravel() * disc.free
+        flow = _flow_result(
+            PlanStatus.CONVERGED,
+            f'the flow settled on {N} nodes (implicit-Euler steps of growing length, {its} '
+            f'iterations); Newton on {disc.N}: {its_fine} iterations',
+            X, history, its, its_fine, float(np.max(np.abs(g))))
+        return _Attempt(flow, disc)
+
+    def snapshot_on(self, disc: Discretization, s: float, action: float, X: np.ndarray) -> None:
+        """A snapshot of a coarse curve, interpolated onto the full grid for display."""
+        if self.on_snapshot is not None:
+            grid = np.linspace(disc.grid[0], disc.grid[-1], len(X))
+            fine = np.column_stack([np.interp(disc.grid, grid, X[:, i]) for i in range(disc.n)])
+            self.snapshot(disc, s, action, fine)
+
+    def full_flow(self, problem: Problem, disc: Discretization, X0: np.ndarray) -> _Attempt:
+        """The heat flow on the full grid by scipy's stiff integrator, then the polish."""
+        settings = problem.solver
         schedule = (snapshot_schedule(settings.snapshots, settings.s_max)
                     if self.on_snapshot else ())
         flow = integrate_flow(

@@ -178,7 +178,7 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
                 if not (isinstance(val, float) and val.is_integer()):
                     raise ProblemError(f'{where}: expected a whole number, got {val!r}')
             out[key] = int(val)
-            if out[key] < (0 if key == 'snapshots' else 1):
+            if out[key] < (0 if key in ('snapshots', 'coarse_grid_points') else 1):
                 raise ProblemError(f'{where}: must be positive, got {out[key]}')
         elif isinstance(default, float):
             out[key] = _positive(val, where)

@@ -28,6 +28,7 @@ class SolverSettings:
 
     penalty: float = 1000.0
     grid_points: int = 100
+    coarse_grid_points: int = 13
     s_max: float = 1.0
     form: str = FlowForm.PLAIN.value
     integrator: str = 'BDF'
