@@ -25,6 +25,8 @@ PROBLEM_KEYS = frozenset({
     'terminal_time', 'initial_scale', 'solver', 'initial_curve', 'name',
 })
 MAX_FILE_BYTES = 1_000_000
+ZERO_ALLOWED = frozenset({'snapshots', 'coarse_grid_points', 'max_stages', 'max_restarts'})
+"""Whole-number settings for which 0 means none (no snapshots, no coarse grid, ...)."""
 
 
 @dataclass(frozen=True)
@@ -178,7 +180,7 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
                 if not (isinstance(val, float) and val.is_integer()):
                     raise ProblemError(f'{where}: expected a whole number, got {val!r}')
             out[key] = int(val)
-            if out[key] < (0 if key in ('snapshots', 'coarse_grid_points') else 1):
+            if out[key] < (0 if key in ZERO_ALLOWED else 1):
                 raise ProblemError(f'{where}: must be positive, got {out[key]}')
         elif isinstance(default, float):
             out[key] = _positive(val, where)
