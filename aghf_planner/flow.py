@@ -50,6 +50,7 @@ class FlowResult:
     residual: float
     polish_restarts: int = 0
     runaway: bool = False
+    banded_factorisations: int = 0
 
 
 class _Stop(Exception):
@@ -244,6 +245,17 @@ class Discretization:
         return 2 * self.n - 1
 
 
+def install_banded_lu(solver, banded: BandedLU) -> bool:
+    """Put ``banded`` in place of SuperLU in scipy's BDF (its ``lu``/``solve_lu`` attributes,
+    scipy's own hook for sparse Jacobians); False, and scipy's own LU kept, when the solver is
+    not BDF or has no such attributes (another scipy version)."""
+    if not isinstance(solver, BDF) or not all(
+            callable(getattr(solver, name, None)) for name in ('lu', 'solve_lu')):
+        return False
+    solver.lu, solver.solve_lu = banded.factor, banded.solve
+    return True
+
+
 class BandedLU:
     """LU factorisation of banded matrices by LAPACK's gbtrf/gbtrs.
 
@@ -253,9 +265,11 @@ class BandedLU:
 
     def __init__(self, bandwidth: int):
         self.k = bandwidth
+        self.factorisations = 0
 
     def factor_banded(self, ab: np.ndarray):
         """Factor a matrix given in gbtrf storage (2k extra rows on top)."""
+        self.factorisations += 1
         lu, piv, info = dgbtrf(ab, self.k, self.k, overwrite_ab=True)
         if info < 0:
             raise ValueError(f'gbtrf: illegal argument {-info}')
@@ -353,6 +367,7 @@ def integrate_flow(
         residual=residual,
         polish_restarts=restarts,
         runaway=runaway,
+        banded_factorisations=run.banded_lu.factorisations,
     )
 
 
@@ -372,6 +387,7 @@ class _FlowRun:
         self.inv_mass = disc.free * np.repeat(1.0 / disc.mass, disc.n)
         self.plain_scaling = disc.row_scaling(np.zeros((disc.N, disc.n)), FlowForm.PLAIN)
         self.last: np.ndarray | None = None
+        self.banded_lu = BandedLU(disc.bandwidth)
 
     def check(self) -> None:
         """Raise :class:`_Stop` when the caller cancelled or the time limit ran out."""
@@ -411,9 +427,7 @@ class _FlowRun:
             self.fun, s0, X.ravel(), options.s_max, rtol=options.rtol, atol=options.atol,
             jac=self.jac,
         )
-        if isinstance(solver, BDF):
-            banded = BandedLU(disc.bandwidth)
-            solver.lu, solver.solve_lu = banded.factor, banded.solve
+        install_banded_lu(solver, self.banded_lu)
         while solver.status == 'running':
             self.check()
             s_old, y_old = solver.t, solver.y.copy()

@@ -322,6 +322,7 @@ class _Run:
             'jacobian_evaluations': flow.jacobian_evaluations,
             'polish_iterations': flow.polish_iterations,
             'polish_restarts': flow.polish_restarts,
+            'banded_factorisations': flow.banded_factorisations,
             'residual': flow.residual,
             'action': flow.action,
             'stages': [st.as_dict() for st in attempt.stages],

@@ -4,8 +4,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.integrate import RK45
 
-from aghf_planner.flow import BandedLU, Discretization
+from aghf_planner import plan
+from aghf_planner.flow import BandedLU, Discretization, install_banded_lu
 from aghf_planner.model import flow_model
 from aghf_planner.settings import FlowForm
 from aghf_planner.systems import complement_columns, get_system
@@ -115,3 +117,14 @@ def test_numeric_inverse_matches_the_closed_form(spec, ftt):
     for a, b in zip(model.residual_derivatives(x, v, 2), numeric.residual_derivatives(x, v, 2)):
         assert np.allclose(a, b, rtol=1e-9, atol=1e-9)
     assert np.allclose(model.residual(x, v), numeric.residual(x, v))
+
+
+def test_scipys_bdf_factors_with_the_banded_lu():
+    r = plan('parallel_parking', coarse_grid_points=0)
+    assert r.success, r.message
+    assert r.stats['steps'] > 0 and r.stats['banded_factorisations'] > 0
+
+
+def test_a_bdf_without_the_lu_hook_keeps_its_own_lu():
+    solver = RK45(lambda t, y: -y, 0.0, np.ones(2), 1.0)
+    assert install_banded_lu(solver, BandedLU(1)) is False
