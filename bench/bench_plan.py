@@ -4,8 +4,9 @@
 
 Measures: the parallel-parking free-terminal-time plan (whole plan: flow + polish + extraction +
 integrated path, derivation cached) against CasADi + IPOPT direct collocation (degree 3, 100
-intervals, free T; build + solve) on the same problem; the cold first plan of a system
-(derivation included); both flow forms; time against grid points and against state dimension.
+intervals, free T; build + solve, and built once then re-solved) on the same problem; the cold
+first plan of a system (derivation included); both flow forms; time against grid points and
+against state dimension.
 """
 
 from __future__ import annotations
@@ -87,16 +88,22 @@ def parking(repeats: int) -> dict:
 
 
 def collocation(repeats: int) -> dict | None:
+    """CasADi + IPOPT on parking: build + solve, and the NLP built once and re-solved."""
     try:
-        from bench.collocation import solve_parallel_parking
+        from bench.collocation import resolve_parallel_parking, solve_parallel_parking
     except ImportError as exc:  # casadi is the optional 'bench' extra
         return {'error': str(exc)}
     runs = [solve_parallel_parking() for _ in range(repeats)]
     total = statistics.median(r.build_seconds + r.solve_seconds for r in runs)
     r = runs[-1]
+    resolved = resolve_parallel_parking(max(repeats, 10))
     return {'median_s': total, 'build_s': statistics.median(x.build_seconds for x in runs),
             'solve_s': statistics.median(x.solve_seconds for x in runs),
-            'T': r.terminal_time, 'E': r.energy, 'endpoint_error': r.endpoint_error}
+            'T': r.terminal_time, 'E': r.energy, 'endpoint_error': r.endpoint_error,
+            'resolve': {'median_s': statistics.median(x.solve_seconds for x in resolved),
+                        'T': resolved[-1].terminal_time, 'E': resolved[-1].energy,
+                        'endpoint_error': resolved[-1].endpoint_error,
+                        'iterations': resolved[-1].iterations}}
 
 
 def grid_scaling(points: list[int], repeats: int) -> list[dict]:
@@ -153,8 +160,14 @@ def main() -> None:
         print(f"| CasADi + IPOPT collocation (build + solve) | {col['median_s'] * 1e3:.1f} ms | "
               f"{col['T']:.4f} | {col['E']:.4f} | {col['endpoint_error']:.1e} | "
               f"build {col['build_s'] * 1e3:.0f} ms, solve {col['solve_s'] * 1e3:.0f} ms |")
+        res = col['resolve']
+        print(f"| CasADi + IPOPT collocation (built once, re-solved) | "
+              f"{res['median_s'] * 1e3:.1f} ms | {res['T']:.4f} | {res['E']:.4f} | "
+              f"{res['endpoint_error']:.1e} | same NLP and guess, {res['iterations']} "
+              f"IPOPT iterations |")
         print(f"\nspeed-up of the AGHF plan over collocation: "
-              f"{col['median_s'] / plain['median_s']:.1f}x")
+              f"{col['median_s'] / plain['median_s']:.1f}x (build + solve), "
+              f"{res['median_s'] / plain['median_s']:.1f}x (re-solve)")
     elif col:
         print(f"\ncollocation baseline not run: {col['error']}")
     print(f"cold start (first plan, derivation included): "

@@ -1,0 +1,333 @@
+"""Reference optima of the problem set in test/data/problems by direct collocation, and the
+current planner's answers next to them.
+
+    python bench/make_references.py                    # -> test/data/problems/references.json
+    python bench/make_references.py --current-planner  # -> test/data/problems/current_planner.json
+    python bench/make_references.py --only chain_3 cartpole_swing   # a subset, merged in
+
+Each problem is solved by bench/collocation.py (CasADi + IPOPT, degree-3 Legendre collocation,
+piecewise-linear controls, straight-line guess) at 100 and at 200 intervals; the finer solve is the
+reference, the difference of the two E's the collocation error estimate. Free-T problems are also
+solved from guesses 0.5x to 8x the T found, to show whether the optimum depends on the guess.
+Linear problems (integrator chains, drag, gravity) and the bounded double integrator are checked
+against their closed-form optima. The planner pass runs ``aghf_planner.plan(problem,
+penalty=1e5, grid_points=400)`` and re-integrates its controls independently (solve_ivp).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sympy
+from scipy.integrate import quad, solve_ivp
+from scipy.linalg import expm
+from scipy.optimize import brentq, minimize_scalar
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import aghf_planner as ap  # noqa: E402
+from bench.collocation import (  # noqa: E402
+    IPOPT_OPTIONS,
+    REINTEGRATION_TOL,
+    CollocationNLP,
+    CollocationResult,
+    Constraints,
+    load_reference_problem,
+    numpy_vector_field,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ROOT / 'test' / 'data' / 'problems'
+REFERENCES = PROBLEMS / 'references.json'
+CURRENT_PLANNER = PROBLEMS / 'current_planner.json'
+COARSE, FINE = 100, 200
+GUESS_FACTORS = (0.5, 1.0, 2.0, 4.0, 8.0)
+AGREE_RTOL = 1e-4  # two solves find the same optimum when their E agree to this
+PLANNER_SETTINGS = {'penalty': 1e5, 'grid_points': 400}
+PLANNER_TIMEOUT = 300.0
+
+
+def problem_files() -> list[Path]:
+    """Every problem file of the set (obstacles/ included), in a stable order."""
+    return sorted(PROBLEMS.rglob('*.yaml'))
+
+
+def summary(result: CollocationResult) -> dict[str, Any]:
+    """The numbers of one collocation solve, as JSON."""
+    out = {
+        'intervals': result.intervals,
+        'control_mode': result.control_mode,
+        'status': result.status,
+        'success': result.success,
+        'terminal_time': result.terminal_time,
+        'energy': result.energy,
+        'endpoint_error': result.endpoint_error,
+        'final_state': result.final_state.tolist(),
+        'start_state': result.states[0].tolist(),
+        'iterations': result.iterations,
+        'build_seconds': result.build_seconds,
+        'solve_seconds': result.solve_seconds,
+        'time_at_bound': result.time_at_bound,
+    }
+    if result.min_clearance is not None:
+        out['min_clearance'] = result.min_clearance
+    return out
+
+
+def linear_model(problem: ap.Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(A, b, B) when xdot = A x + b + B u exactly (constant Jacobians), else None."""
+    system = problem.system
+    xs = sympy.Matrix(system.symbols)
+    drift = sympy.Matrix(system.drift)
+    A = drift.jacobian(xs)
+    B = sympy.Matrix(system.inputs)
+    if A.free_symbols or B.free_symbols:
+        return None
+    b = drift - A * xs
+    if b.free_symbols:
+        return None
+    return (np.array(A, dtype=float), np.array(b, dtype=float).ravel(), np.array(B, dtype=float))
+
+
+def linear_energy(model, x0: np.ndarray, x1: np.ndarray, T: float) -> float:
+    """Minimum of int |u|^2 from x0 to x1 in time T: d^T W(T)^-1 d (controllability Gramian)."""
+    A, b, B = model
+    n = len(x0)
+    # Van Loan: exp([[-A, B B^T], [0, A^T]] T) holds e^{A^T T} and the Gramian.
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = B @ B.T
+    M[n:, n:] = A.T
+    E = expm(M * T)
+    eAT = E[n:, n:].T
+    gramian = eAT @ E[:n, n:]
+    drift_part = _drift_integral(A, b, T)
+    d = x1 - eAT @ x0 - drift_part
+    return float(d @ np.linalg.solve(gramian, d))
+
+
+def _drift_integral(A: np.ndarray, b: np.ndarray, T: float) -> np.ndarray:
+    """int_0^T e^{A s} b ds, from the exponential of the augmented matrix [[A, b], [0, 0]]."""
+    n = len(b)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n] = b
+    return expm(M * T)[:n, n]
+
+
+def bounded_double_integrator_energy(distance: float, T: float, bound: float) -> float:
+    """Rest-to-rest min-energy double integrator with |a| <= bound: a = sat(beta (T/2 - t))."""
+
+    def a(t: float, beta: float) -> float:
+        return float(np.clip(beta * (T / 2 - t), -bound, bound))
+
+    def travelled(beta: float) -> float:  # p(T) with v(T) = 0 by antisymmetry
+        return quad(lambda t: (T - t) * a(t, beta), 0.0, T, limit=200, points=[T / 2])[0]
+
+    beta = brentq(lambda b: travelled(b) - distance, 1e-9, 1e6, xtol=1e-14)
+    kinks = [T / 2 - bound / beta, T / 2 + bound / beta]
+    return quad(lambda t: a(t, beta) ** 2, 0.0, T, limit=200,
+                points=[k for k in kinks if 0 < k < T])[0]
+
+
+def analytic_reference(problem: ap.Problem, constraints: Constraints) -> dict[str, Any] | None:
+    """A closed-form optimum where one exists: linear systems, the bounded double integrator."""
+    if constraints.obstacles or any(problem.start_free) or any(problem.goal_free):
+        return None
+    model = linear_model(problem)
+    if model is None:
+        return None
+    x0, x1 = np.array(problem.start), np.array(problem.goal)
+    if constraints.control_bounds is not None:
+        if problem.system.name != 'double_integrator' or problem.free_terminal_time:
+            return None
+        (lo, hi), = constraints.control_bounds
+        if lo != -hi or x0[1] != 0 or x1[1] != 0:
+            return None
+        return {'method': 'saturated ramp a = sat(beta (T/2 - t)), bisection on beta',
+                'terminal_time': problem.terminal_time,
+                'energy': bounded_double_integrator_energy(x1[0] - x0[0],
+                                                           problem.terminal_time, hi)}
+    if problem.free_terminal_time:
+        found = minimize_scalar(lambda T: linear_energy(model, x0, x1, T),
+                                bracket=(0.3 * problem.terminal_time, problem.terminal_time),
+                                tol=1e-12)
+        return {'method': 'Gramian d^T W(T)^-1 d, minimised over T', 'terminal_time':
+                float(found.x), 'energy': float(found.fun)}
+    return {'method': 'Gramian d^T W(T)^-1 d', 'terminal_time': problem.terminal_time,
+            'energy': linear_energy(model, x0, x1, problem.terminal_time)}
+
+
+def relative(a: float, b: float) -> float:
+    """|a - b| / |b|."""
+    return abs(a - b) / abs(b) if b else abs(a - b)
+
+
+def reference_entry(path: Path) -> dict[str, Any]:
+    """Solve one problem file at two resolutions (and from several T guesses when T is free)."""
+    problem, constraints = load_reference_problem(path)
+    entry: dict[str, Any] = {
+        'file': str(path.relative_to(PROBLEMS)),
+        'system': problem.system.name,
+        'states': list(problem.system.states),
+        'controls': list(problem.system.controls),
+        'free_terminal_time': problem.free_terminal_time,
+        'terminal_time_guess': problem.terminal_time,
+        'start_free': list(problem.start_free),
+        'goal_free': list(problem.goal_free),
+        'obstacles': [{'center': list(o.center), 'radius': o.radius, 'margin': o.margin}
+                      for o in constraints.obstacles],
+        'control_bounds': (None if constraints.control_bounds is None
+                           else [list(b) for b in constraints.control_bounds]),
+    }
+    notes = []
+    coarse = CollocationNLP(problem, constraints, intervals=COARSE).solve()
+    fine_nlp = CollocationNLP(problem, constraints, intervals=FINE)
+    fine = fine_nlp.solve()
+    entry['reference'] = summary(fine)
+    entry['coarse'] = summary(coarse)
+    entry['collocation_error'] = {
+        'energy_coarse': coarse.energy, 'energy_fine': fine.energy,
+        'relative': relative(coarse.energy, fine.energy),
+        'terminal_time_relative': relative(coarse.terminal_time, fine.terminal_time),
+    }
+    if not (coarse.success and fine.success):
+        notes.append('a collocation solve did not succeed')
+    if entry['collocation_error']['relative'] > 1e-3:
+        notes.append('coarse and fine collocation differ by more than 0.1 % in E '
+                     '(another local optimum, or discretisation error)')
+    if fine.time_at_bound:
+        notes.append('free T ended on its bound: no interior optimum from this guess')
+    if problem.free_terminal_time:
+        runs = []
+        for factor in GUESS_FACTORS:
+            t_g = factor * fine.terminal_time
+            r = fine_nlp.solve(terminal_time=t_g)
+            runs.append({'factor': factor, 'terminal_time_guess': t_g,
+                         'terminal_time': r.terminal_time, 'energy': r.energy,
+                         'status': r.status, 'time_at_bound': r.time_at_bound})
+        entry['guesses'] = runs
+        entry['guesses_agree'] = all(
+            r['status'] == 'Solve_Succeeded' and relative(r['energy'], fine.energy) < AGREE_RTOL
+            for r in runs)
+        if not entry['guesses_agree']:
+            notes.append('collocation from some T guesses finds another optimum (see guesses)')
+    analytic = analytic_reference(problem, constraints)
+    if analytic is not None:
+        analytic['relative_error_of_reference'] = relative(fine.energy, analytic['energy'])
+        entry['analytic'] = analytic
+        if analytic['relative_error_of_reference'] > 1e-5:
+            notes.append('the reference differs from the closed form by more than 1e-5')
+    entry['notes'] = notes
+    return entry
+
+
+def independent_endpoint(problem: ap.Problem, result) -> tuple[list[float], float]:
+    """Re-integrate a plan's controls (linear between its samples) with solve_ivp."""
+    f = numpy_vector_field(problem.system)
+    t, u = np.asarray(result.time), np.asarray(result.controls)
+    state = np.asarray(result.states[0], dtype=float)
+    for k in range(len(t) - 1):
+        h = t[k + 1] - t[k]
+        if h <= 0:
+            continue
+        sol = solve_ivp(
+            lambda s, z, k=k, h=h: f(z, u[k] + (u[k + 1] - u[k]) * (s / h)),
+            (0.0, h), state, method='DOP853', **REINTEGRATION_TOL)
+        state = sol.y[:, -1]
+    fixed = ~np.array(problem.goal_free)
+    error = float(np.max(np.abs(state - np.array(problem.goal))[fixed])) if fixed.any() else 0.0
+    return state.tolist(), error
+
+
+def planner_entry(path: Path, reference: dict[str, Any] | None) -> dict[str, Any]:
+    """The current planner's answer (penalty 1e5, 400 grid points) against the reference."""
+    problem, constraints = load_reference_problem(path)
+    t0 = time.perf_counter()
+    result = ap.plan(problem, timeout=PLANNER_TIMEOUT, **PLANNER_SETTINGS)
+    seconds = time.perf_counter() - t0
+    entry: dict[str, Any] = {
+        'file': str(path.relative_to(PROBLEMS)), 'settings': PLANNER_SETTINGS,
+        'status': result.status.name, 'success': result.success, 'message': result.message,
+        'seconds': seconds,
+        'constraints_ignored': bool(constraints.obstacles or constraints.control_bounds),
+    }
+    if result.time is None or len(result.time) == 0:
+        return entry
+    final, error = independent_endpoint(problem, result)
+    entry.update({
+        'terminal_time': result.terminal_time, 'energy': result.energy,
+        'endpoint_error': result.endpoint_error, 'independent_endpoint_error': error,
+        'final_state': final,
+    })
+    if reference is not None and math.isfinite(result.energy):
+        ref = reference['reference']
+        entry['energy_relative_to_reference'] = (result.energy - ref['energy']) / ref['energy']
+        entry['terminal_time_relative_to_reference'] = (
+            (result.terminal_time - ref['terminal_time']) / ref['terminal_time'])
+        entry['within_1_percent'] = bool(
+            abs(entry['energy_relative_to_reference']) <= 0.01 and error <= 0.01
+            and result.success)
+    return entry
+
+
+def write(path: Path, key: str, entries: dict[str, Any], meta: dict[str, Any]) -> None:
+    """Merge entries into the JSON file (so --only updates a subset) and write it."""
+    data = json.loads(path.read_text()) if path.exists() else {}
+    merged = {**data.get(key, {}), **entries}
+    data = {'meta': meta, key: dict(sorted(merged.items()))}
+    path.write_text(json.dumps(data, indent=1) + '\n')
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--only', nargs='*', help='problem names (file stems) to run')
+    parser.add_argument('--current-planner', action='store_true',
+                        help='run the current planner instead and write current_planner.json')
+    args = parser.parse_args()
+    files = [p for p in problem_files() if not args.only or p.stem in args.only]
+    import casadi
+
+    meta = {
+        'command': 'python bench/make_references.py' + (
+            ' --current-planner' if args.current_planner else ''),
+        'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
+    }
+    if args.current_planner:
+        refs = json.loads(REFERENCES.read_text())['problems'] if REFERENCES.exists() else {}
+        meta.update({'planner_settings': PLANNER_SETTINGS,
+                     'within_1_percent': 'success, |E / E_ref - 1| <= 1 %, independent '
+                                         'endpoint error <= 0.01'})
+        entries = {}
+        for path in files:
+            entries[path.stem] = planner_entry(path, refs.get(path.stem))
+            e = entries[path.stem]
+            print(f"{path.stem}: {e['status']} E={e.get('energy')} "
+                  f"dE={e.get('energy_relative_to_reference')} "
+                  f"err={e.get('independent_endpoint_error')} {e['seconds']:.1f} s", flush=True)
+        write(CURRENT_PLANNER, 'problems', entries, meta)
+        return
+    meta.update({'casadi': casadi.__version__, 'degree': 3, 'collocation': 'legendre',
+                 'controls': 'piecewise linear', 'intervals': [COARSE, FINE],
+                 'ipopt_tol': IPOPT_OPTIONS['ipopt.tol'], 'guess': 'straight line, zero control',
+                 'reference': f'the {FINE}-interval solve'})
+    entries = {}
+    for path in files:
+        entries[path.stem] = reference_entry(path)
+        ref = entries[path.stem]['reference']
+        print(f"{path.stem}: {ref['status']} T={ref['terminal_time']:.6f} "
+              f"E={ref['energy']:.8g} err={ref['endpoint_error']:.1e} "
+              f"{entries[path.stem]['notes']}", flush=True)
+    write(REFERENCES, 'problems', entries, meta)
+
+
+if __name__ == '__main__':
+    main()
