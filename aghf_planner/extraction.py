@@ -37,8 +37,13 @@ def true_time(disc: Discretization, X: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(disc.dt * a_mid**2)])
 
 
-def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extraction:
-    """Controls at the nodes in true time, T, E and the integrated path for curve ``X``."""
+def extract(disc: Discretization, X: np.ndarray, substeps: int = 1,
+            control_bounds: np.ndarray | None = None) -> Extraction:
+    """Controls at the nodes in true time, T, E and the integrated path for curve ``X``.
+
+    With ``control_bounds`` (m, 2) the nodal controls are clipped to them before the path is
+    integrated, so the returned controls respect the bounds and the path is what they drive.
+    """
     model = disc.model
     n = model.system.n
     w = disc.residual(X)
@@ -50,6 +55,8 @@ def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extractio
     time = true_time(disc, X)
     energy = float(np.sum(disc.dt * np.sum(c**2, axis=1)))
     controls = _nodal(time, u_mid)
+    if control_bounds is not None:
+        controls = np.clip(controls, control_bounds[:, 0], control_bounds[:, 1])
     states = integrate_path(model.dynamics, X[0, :n], time, controls, substeps)
     return Extraction(
         time=time,

@@ -14,7 +14,7 @@ which the optional Newton polish solves to machine precision from the flowed cur
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +23,7 @@ from scipy.integrate import BDF, Radau
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 from .model import FlowModel
+from .obstacles import LagrangianTerm
 from .settings import FlowForm, SolverSettings
 from .status import PlanStatus
 
@@ -62,8 +63,10 @@ class _Stop(Exception):
 class Discretization:
     """The discrete action ``A_h`` on a fixed grid, with its gradient and sparse Hessian."""
 
-    def __init__(self, model: FlowModel, grid: np.ndarray, fixed: np.ndarray, penalty: float):
+    def __init__(self, model: FlowModel, grid: np.ndarray, fixed: np.ndarray, penalty: float,
+                 terms: Sequence[LagrangianTerm] = ()):
         self.model = model
+        self.terms = tuple(terms)  # extra costs at the midpoints (obstacles, control bounds)
         self.grid = np.asarray(grid, dtype=float)
         self.N = len(self.grid)
         self.n = model.n
@@ -115,8 +118,12 @@ class Discretization:
 
     def action(self, X: np.ndarray) -> float:
         """The discrete action ``A_h(X)``."""
-        w = self.residual(X)
-        return float(np.sum(self.dt * (w**2 @ self.d)))
+        xb, v = self.midpoints(X)
+        w = self.model.residual(xb, v)
+        cost = w**2 @ self.d
+        for term in self.terms:
+            cost = cost + term.value(xb, w)
+        return float(np.sum(self.dt * cost))
 
     def gradient(self, X: np.ndarray, with_hessian: bool = False):
         """``grad A_h`` as an (N, n) array; with the Hessian's blocks when asked.
@@ -129,6 +136,9 @@ class Discretization:
         w, J, S = self.model.residual_derivatives(xb, v, 2 if with_hessian else 1)
         dw = w * self.d
         gL = 2 * np.matmul(dw[:, None, :], J)[:, 0, :]
+        extra = [t.derivatives(xb, w, J, S, 2 if with_hessian else 1) for t in self.terms]
+        for gz, _ in extra:
+            gL = gL + gz
         gx, gv = gL[:, :n], gL[:, n:]
         half = 0.5 * self.dt[:, None] * gx
         g = np.zeros((self.N, n))
@@ -138,6 +148,8 @@ class Discretization:
             return g
         HL = 2 * (np.matmul(J.transpose(0, 2, 1) * self.d, J)
                   + np.einsum('ki,kiab->kab', dw, S))
+        for _, Hz in extra:
+            HL = HL + Hz
         Hxx, Hxv = HL[:, :n, :n], HL[:, :n, n:]
         Hvx, Hvv = HL[:, n:, :n], HL[:, n:, n:]
         dt = self.dt[:, None, None]

@@ -15,6 +15,7 @@ import numpy as np
 
 from .errors import AghfError, ProblemError, SystemDefinitionError
 from .extraction import extract, true_time
+from .constraints import KeepClear
 from .flow import CancelCheck, Discretization, integrate_flow
 from .model import FlowModel, flow_model
 from .problem import Problem, load_problem
@@ -148,9 +149,18 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
         tt = true_time(disc, X)
         on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1])))
 
-    flow = integrate_flow(disc, X0, settings, snapshot_s=schedule,
-                          on_snapshot=snapshot if on_snapshot else None,
-                          should_stop=should_stop, deadline=deadline)
+    keep_clear = KeepClear.of(problem, model)
+    if keep_clear is not None:  # issue 13: a route around the obstacles, weights in stages
+        X0 = keep_clear.initial_curve(problem, X0, grid)
+        if X0 is None:
+            return _failure(PlanStatus.ENDPOINT_MISSED, keep_clear.walled_off(), t_start)
+        flow, disc, clear_stats = keep_clear.flow_in_stages(
+            disc, X0, settings, snapshot_s=schedule, on_snapshot=snapshot if on_snapshot else None,
+            should_stop=should_stop, deadline=deadline)
+    else:
+        flow = integrate_flow(disc, X0, settings, snapshot_s=schedule,
+                              on_snapshot=snapshot if on_snapshot else None,
+                              should_stop=should_stop, deadline=deadline)
     status = flow.status
     common = dict(
         state_names=system.states,
@@ -174,11 +184,13 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
         return PlanResult(success=False, status=status, message=flow.message,
                           solve_seconds=time.monotonic() - t_start, **common)
     check_invertible(model, flow.curve, grid, 'final')
-    ex = extract(disc, flow.curve, settings.substeps)
+    ex = extract(disc, flow.curve, settings.substeps, problem.control_bounds)
     held = ~np.array(problem.goal_free)
     miss = np.abs(ex.states[-1] - np.array(problem.goal))[held]
     endpoint_error = float(np.max(miss, initial=0.0))
     message = flow.message
+    if keep_clear is not None:
+        common['stats'].update(clear_stats, **keep_clear.measure(disc, flow.curve, ex))
     if not np.isfinite(endpoint_error) or not np.isfinite(ex.energy):
         status = PlanStatus.DIVERGED
         message = (f'{message}; the integrated path is not finite (the dynamics blow up along '
@@ -192,6 +204,9 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
                 'free_terminal_time: true, or a larger penalty')
         message = (f'{message}; the integrated path misses the goal by {endpoint_error:.3g} '
                    f'(tolerance {settings.endpoint_tolerance:g}): try {hint}')
+    elif keep_clear is not None and common['stats']['clearance'] < 0:
+        status = PlanStatus.ENDPOINT_MISSED
+        message = f'{message}; {keep_clear.hit_message(common["stats"])}'
     return PlanResult(
         success=status >= 0,
         status=status,

@@ -17,12 +17,14 @@ import numpy as np
 import yaml
 
 from .errors import LimitExceededError, ProblemError, shown_list
+from .obstacles import Obstacles, bounds_from_spec, obstacles_from_spec
 from .settings import INTEGRATOR_NAMES, FlowForm, SolverSettings
 from .systems import System, get_system
 
 PROBLEM_KEYS = frozenset({
     'system', 'start', 'goal', 'start_free', 'goal_free', 'free_terminal_time',
     'terminal_time', 'initial_scale', 'solver', 'initial_curve', 'name',
+    'obstacles', 'control_bounds',
 })
 MAX_FILE_BYTES = 1_000_000
 
@@ -61,6 +63,8 @@ class Problem:
     solver: SolverSettings = field(default_factory=SolverSettings)
     initial_curve: InitialCurve | None = None
     name: str = ''
+    obstacles: Obstacles | None = None  # issue 13: keep clear of these (pose coordinates)
+    control_bounds: np.ndarray | None = field(default=None, compare=False)  # (m, 2): lo, hi
 
     def with_solver(self, **changes: Any) -> Problem:
         """A copy with some solver settings changed (and validated)."""
@@ -81,6 +85,9 @@ class Problem:
             'terminal_time': self.terminal_time,
             'initial_scale': list(self.initial_scale),
             'solver': self.solver.as_dict(),
+            **({'obstacles': self.obstacles.describe()} if self.obstacles else {}),
+            **({'control_bounds': self.control_bounds.tolist()}
+               if self.control_bounds is not None else {}),
         }
 
 
@@ -273,6 +280,8 @@ def problem_from_mapping(data: Any, limits: Limits = Limits()) -> Problem:
         solver=_solver(data.get('solver'), limits),
         initial_curve=_initial_curve(data.get('initial_curve'), n),
         name=name,
+        obstacles=obstacles_from_spec(data.get('obstacles'), tuple(system.pose_map())),
+        control_bounds=bounds_from_spec(data.get('control_bounds'), system.m),
     )
 
 

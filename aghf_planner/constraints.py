@@ -1,0 +1,212 @@
+"""Plans that keep clear (issue 13): obstacle and control-bound penalties raised in stages.
+
+:class:`KeepClear` is the planner's one hook: it routes the initial curve around the obstacles
+when the straight line crosses one, and flows in stages, each warm-started from the last steady
+state, raising the obstacle weight while the *integrated* path comes closer than a margin and
+the bound weight while the extracted control leaves its bounds. A stage loop of the solver
+(penalty stages, grid refinement) can call :meth:`KeepClear.discretization` and
+:meth:`KeepClear.satisfied` itself instead of :meth:`KeepClear.flow_in_stages`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from .errors import ProblemError
+from .extraction import Extraction, extract
+from .flow import Discretization, FlowResult, integrate_flow
+from .model import FlowModel
+from .obstacles import (Clearance, ControlPenalty, ObstaclePenalty, bound_violation,
+                        pose_indices, resample, route)
+from .problem import Problem
+from .status import PlanStatus
+
+OBSTACLE_WEIGHT = 1e2
+"""The obstacle penalty's first weight, per unit time and squared length of intrusion."""
+BOUND_WEIGHT = 1e1
+"""The control-bound penalty's first weight, per unit time and squared excess of control."""
+STAGE_FACTOR = 10.0
+MAX_STAGES = 6
+"""At most this many flows: the first, then one per raise of the weights."""
+
+
+@dataclass(frozen=True, eq=False)
+class KeepClear:
+    """The obstacles' clearance field and the control bounds of one problem, for one model."""
+
+    model: FlowModel
+    field: Clearance | None
+    bounds: np.ndarray | None
+
+    @classmethod
+    def of(cls, problem: Problem, model: FlowModel) -> KeepClear | None:
+        """The hook for ``problem``, or None without obstacles and bounds.
+
+        Refuses (ProblemError) a start or goal whose fixed pose lies within a margin.
+        """
+        if problem.obstacles is None and problem.control_bounds is None:
+            return None
+        field = None
+        if problem.obstacles is not None:
+            system = problem.system
+            index = pose_indices(system.states, system.pose_map(), problem.obstacles.dimension)
+            field = Clearance(problem.obstacles, index)
+            for key, state, free in (('start', problem.start, problem.start_free),
+                                     ('goal', problem.goal, problem.goal_free)):
+                if any(free[i] for i in index):
+                    continue
+                c = field.of_states(np.array([state]))[0]
+                if c.min() < 0:
+                    k = int(np.argmin(c))
+                    raise ProblemError(
+                        f'{key}: within the margin of {field.label(k)} (clearance '
+                        f'{c[k]:.3g} < 0): no plan can keep clear of it')
+        return cls(model, field, problem.control_bounds)
+
+    # -- the initial curve --------------------------------------------------------------------
+
+    def initial_curve(self, problem: Problem, X0: np.ndarray, grid: np.ndarray
+                      ) -> np.ndarray | None:
+        """``X0``, or its pose part routed around the obstacles when it crosses one.
+
+        Only the straight line is rerouted (a user's curve is kept); None when no route exists.
+        """
+        field = self.field
+        if field is None or problem.initial_curve is not None:
+            return X0
+        if field.minimum(X0) >= 0:
+            return X0
+        pose = field.pose(X0)
+        polyline = route(field, pose[0], pose[-1])
+        if polyline is None:
+            return None
+        X = X0.copy()
+        X[:, field.pose_index] = resample(polyline, (grid - grid[0]) / (grid[-1] - grid[0]))
+        return X
+
+    def walled_off(self) -> str:
+        """The message of a problem whose goal no route reaches clear of the obstacles."""
+        return ('no route clear of the obstacles joins the start to the goal in the pose '
+                'coordinates (searched on a grid): the goal is walled off')
+
+    def hit_message(self, stats: dict[str, Any]) -> str:
+        """The message of a plan whose integrated path comes within a margin."""
+        stages = stats.get('constraint_stages', [])
+        weight = stages[-1]['obstacle_weight'] if stages else OBSTACLE_WEIGHT
+        return (f'the integrated path comes within the margin of an obstacle (clearance '
+                f'{stats["clearance"]:.3g} < 0, signed distance {stats["min_distance"]:.3g}) '
+                f'after {len(stages)} stage(s) up to obstacle weight {weight:g}: the goal may '
+                'not be reachable clear of the obstacles in this time; try a longer '
+                'terminal_time, an initial_curve around them or more grid_points')
+
+    # -- the stages -----------------------------------------------------------------------------
+
+    def discretization(self, disc: Discretization, obstacle_weight: float,
+                       bound_weight: float) -> Discretization:
+        """``disc`` with the obstacle and bound penalties at these weights."""
+        model, terms = self.model, []
+        if self.field is not None:
+            terms.append(ObstaclePenalty(self.field, obstacle_weight, model.n))
+        if self.bounds is not None:
+            terms.append(ControlPenalty(self.bounds, bound_weight, model.control_slice,
+                                        model.n, model.scale_index))
+        return Discretization(model, disc.grid, disc.fixed, _penalty(disc), terms)
+
+    def satisfied(self, disc: Discretization, X: np.ndarray, ex: Extraction
+                  ) -> tuple[bool, bool]:
+        """(clearance holds on the integrated path, the midpoint controls are within bounds)."""
+        m = self.measure(disc, X, ex)
+        return m['clearance'] >= 0, m['control_bound_violation'] <= 0
+
+    def measure(self, disc: Discretization, X: np.ndarray, ex: Extraction) -> dict[str, Any]:
+        """What the answer tells: clearance and distance along the integrated path, bounds."""
+        out: dict[str, Any] = {}
+        if self.field is not None:
+            out['clearance'] = _finite(self.field.minimum(ex.states))
+            out['min_distance'] = _finite(self.field.distance(ex.states))
+        if self.bounds is not None:
+            out['control_bound_violation'] = bound_violation(self.bounds, _midpoint_controls(
+                disc, X))
+            out['bounds_hold'] = bound_violation(self.bounds, ex.controls) <= 0
+        out.setdefault('clearance', math.inf)
+        out.setdefault('control_bound_violation', 0.0)
+        return out
+
+    def flow_in_stages(self, disc: Discretization, X0: np.ndarray, settings, *, snapshot_s=(),
+                       on_snapshot=None, should_stop=None, deadline=None
+                       ) -> tuple[FlowResult, Discretization, dict[str, Any]]:
+        """Flow, then raise the violated weights and flow on from the steady state, in stages.
+
+        Returns the last flow, its discretisation and the stages (weights, clearance, bound
+        violation, s) for ``stats``. The s of later stages continues from the earlier ones.
+        """
+        weights = [OBSTACLE_WEIGHT, BOUND_WEIGHT]
+        stages: list[dict[str, float]] = []
+        X, s_offset, total = X0, 0.0, None
+        for k in range(MAX_STAGES):
+            stage_disc = self.discretization(disc, *weights)
+            shifted = None if on_snapshot is None else _shifted(on_snapshot, s_offset, k > 0)
+            flow = integrate_flow(stage_disc, X, settings,
+                                  snapshot_s=snapshot_s if k == 0 else (),
+                                  on_snapshot=shifted, should_stop=should_stop,
+                                  deadline=deadline)
+            total = flow if total is None else _joined(total, flow, s_offset)
+            if flow.status < 0 or flow.status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
+                break
+            ex = extract(stage_disc, flow.curve, settings.substeps, self.bounds)
+            m = self.measure(stage_disc, flow.curve, ex)
+            stages.append({'obstacle_weight': weights[0], 'bound_weight': weights[1],
+                           'clearance': m['clearance'],
+                           'control_bound_violation': m['control_bound_violation'],
+                           's_final': s_offset + flow.s_final})
+            clear, within = m['clearance'] >= 0, m['control_bound_violation'] <= 0
+            if clear and within:
+                break
+            weights = [w * (1 if ok else STAGE_FACTOR) for w, ok in zip(weights, (clear, within))]
+            X, s_offset = flow.curve, s_offset + flow.s_final
+        return total, stage_disc, {'constraint_stages': stages}
+
+
+def _penalty(disc: Discretization) -> float:
+    """The dynamics penalty of ``disc`` (the weight of its complement directions)."""
+    n_pen = disc.model.n_penalised
+    return float(disc.d[0]) if n_pen else 1.0
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def _midpoint_controls(disc: Discretization, X: np.ndarray) -> np.ndarray:
+    """The extracted control at the interval midpoints (what the bound penalty acts on)."""
+    model = disc.model
+    c = disc.residual(X)[:, model.control_slice]
+    if model.free_terminal_time:
+        c = c / ((X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2)[:, None]
+    return c
+
+
+def _shifted(on_snapshot, offset: float, skip_start: bool):
+    """``on_snapshot`` with s shifted by the earlier stages (and a stage's s = 0 dropped)."""
+    def call(s: float, action: float, X: np.ndarray) -> None:
+        if skip_start and s == 0:
+            return
+        on_snapshot(s + offset, action, X)
+    return call
+
+
+def _joined(a: FlowResult, b: FlowResult, offset: float) -> FlowResult:
+    """Flow ``b`` continuing flow ``a``: counts summed, histories joined, s continued."""
+    history = b.action_history.copy()
+    history[:, 0] += offset
+    return replace(
+        b, s_final=offset + b.s_final,
+        action_history=np.concatenate([a.action_history, history[1:]]),
+        steps=a.steps + b.steps, rhs_evaluations=a.rhs_evaluations + b.rhs_evaluations,
+        jacobian_evaluations=a.jacobian_evaluations + b.jacobian_evaluations,
+        polish_iterations=a.polish_iterations + b.polish_iterations,
+        polish_restarts=a.polish_restarts + b.polish_restarts)
