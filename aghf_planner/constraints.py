@@ -10,7 +10,6 @@ the bound weight while the extracted control leaves its bounds. A stage loop of 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -20,8 +19,15 @@ from .errors import ProblemError
 from .extraction import Extraction, extract
 from .flow import Discretization, FlowResult, integrate_flow
 from .model import FlowModel
-from .obstacles import (Clearance, ControlPenalty, ObstaclePenalty, bound_violation,
-                        pose_indices, resample, route)
+from .obstacles import (
+    Clearance,
+    ControlPenalty,
+    ObstaclePenalty,
+    bound_violation,
+    pose_indices,
+    resample,
+    route,
+)
 from .problem import Problem
 from .status import PlanStatus
 
@@ -30,8 +36,10 @@ OBSTACLE_WEIGHT = 1e2
 BOUND_WEIGHT = 1e1
 """The control-bound penalty's first weight, per unit time and squared excess of control."""
 STAGE_FACTOR = 10.0
-MAX_STAGES = 6
+MAX_STAGES = 8
 """At most this many flows: the first, then one per raise of the weights."""
+MAX_WEIGHT = 1e8
+"""No weight (nor the dynamics penalty) is raised beyond this."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,22 +113,30 @@ class KeepClear:
 
     # -- the stages -----------------------------------------------------------------------------
 
-    def discretization(self, disc: Discretization, obstacle_weight: float,
+    def discretization(self, disc: Discretization, penalty: float, obstacle_weight: float,
                        bound_weight: float) -> Discretization:
-        """``disc`` with the obstacle and bound penalties at these weights."""
+        """``disc`` with this dynamics penalty and the obstacle and bound penalties."""
         model, terms = self.model, []
         if self.field is not None:
             terms.append(ObstaclePenalty(self.field, obstacle_weight, model.n))
         if self.bounds is not None:
             terms.append(ControlPenalty(self.bounds, bound_weight, model.control_slice,
                                         model.n, model.scale_index))
-        return Discretization(model, disc.grid, disc.fixed, _penalty(disc), terms)
+        return Discretization(model, disc.grid, disc.fixed, penalty, terms)
 
-    def satisfied(self, disc: Discretization, X: np.ndarray, ex: Extraction
-                  ) -> tuple[bool, bool]:
-        """(clearance holds on the integrated path, the midpoint controls are within bounds)."""
+    def raises(self, disc: Discretization, X: np.ndarray, ex: Extraction) -> tuple[bool, ...]:
+        """Which weights to raise: (dynamics penalty, obstacle, bound); none when all hold.
+
+        The obstacle weight while the flowed curve comes within a margin; the dynamics penalty
+        while the curve keeps clear but the integrated path (which slips off it by the
+        dynamics defect) does not; the bound weight while the midpoint controls leave their
+        bounds.
+        """
         m = self.measure(disc, X, ex)
-        return m['clearance'] >= 0, m['control_bound_violation'] <= 0
+        path_clear = m.get('clearance', 0.0) >= 0
+        curve_clear = self.field is None or self.field.minimum(X) >= 0
+        within = m.get('control_bound_violation', 0.0) <= 0
+        return (curve_clear and not path_clear, not curve_clear, not within)
 
     def measure(self, disc: Discretization, X: np.ndarray, ex: Extraction) -> dict[str, Any]:
         """What the answer tells: clearance and distance along the integrated path, bounds."""
@@ -132,20 +148,19 @@ class KeepClear:
             out['control_bound_violation'] = bound_violation(self.bounds, _midpoint_controls(
                 disc, X))
             out['bounds_hold'] = bound_violation(self.bounds, ex.controls) <= 0
-        out.setdefault('clearance', math.inf)
-        out.setdefault('control_bound_violation', 0.0)
         return out
 
     def flow_in_stages(self, disc: Discretization, X0: np.ndarray, settings, *, snapshot_s=(),
                        on_snapshot=None, should_stop=None, deadline=None
                        ) -> tuple[FlowResult, Discretization, dict[str, Any]]:
-        """Flow, then raise the violated weights and flow on from the steady state, in stages.
+        """Flow, then raise the weights that :meth:`raises` names and flow on, in stages.
 
-        Returns the last flow, its discretisation and the stages (weights, clearance, bound
-        violation, s) for ``stats``. The s of later stages continues from the earlier ones.
+        Each stage starts from the last steady state. Returns the last flow, its
+        discretisation and the stages (weights, clearance, bound violation, s) for ``stats``.
+        The s of later stages continues from the earlier ones.
         """
-        weights = [OBSTACLE_WEIGHT, BOUND_WEIGHT]
-        stages: list[dict[str, float]] = []
+        weights = [settings.penalty, OBSTACLE_WEIGHT, BOUND_WEIGHT]
+        stages: list[dict[str, Any]] = []
         X, s_offset, total = X0, 0.0, None
         for k in range(MAX_STAGES):
             stage_disc = self.discretization(disc, *weights)
@@ -158,23 +173,16 @@ class KeepClear:
             if flow.status < 0 or flow.status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
                 break
             ex = extract(stage_disc, flow.curve, settings.substeps, self.bounds)
-            m = self.measure(stage_disc, flow.curve, ex)
-            stages.append({'obstacle_weight': weights[0], 'bound_weight': weights[1],
-                           'clearance': m['clearance'],
-                           'control_bound_violation': m['control_bound_violation'],
-                           's_final': s_offset + flow.s_final})
-            clear, within = m['clearance'] >= 0, m['control_bound_violation'] <= 0
-            if clear and within:
+            raise_ = self.raises(stage_disc, flow.curve, ex)
+            stages.append({'penalty': weights[0], 'obstacle_weight': weights[1],
+                           'bound_weight': weights[2], 's_final': s_offset + flow.s_final,
+                           **self.measure(stage_disc, flow.curve, ex)})
+            if not any(raise_):
                 break
-            weights = [w * (1 if ok else STAGE_FACTOR) for w, ok in zip(weights, (clear, within))]
+            weights = [min(w * STAGE_FACTOR, MAX_WEIGHT) if up else w
+                       for w, up in zip(weights, raise_)]
             X, s_offset = flow.curve, s_offset + flow.s_final
         return total, stage_disc, {'constraint_stages': stages}
-
-
-def _penalty(disc: Discretization) -> float:
-    """The dynamics penalty of ``disc`` (the weight of its complement directions)."""
-    n_pen = disc.model.n_penalised
-    return float(disc.d[0]) if n_pen else 1.0
 
 
 def _finite(x: float) -> float | None:

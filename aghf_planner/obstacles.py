@@ -27,7 +27,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .errors import LimitExceededError, ProblemError
+from .errors import LimitExceededError, ProblemError, shown_list
 
 MAX_DISCS = 256
 MAX_GRID_CELLS = 4_000_000
@@ -122,9 +122,8 @@ def _sequence(value: Any) -> bool:
 def _disc(value: Mapping[str, Any], where: str) -> Disc:
     unknown = set(map(str, value)) - {'center', 'radius', 'margin'}
     if unknown:
-        raise ProblemError(f'{where}: unknown key(s) {", ".join(sorted(k[:40] for k in unknown)[:5])}'
-                           '; allowed: center, radius, margin (or grid, resolution, origin, '
-                           'threshold, inflation)')
+        raise ProblemError(f'{where}: unknown key(s) {shown_list(unknown)}; allowed: center, '
+                           'radius, margin (or grid, resolution, origin, threshold, inflation)')
     for key in ('center', 'radius'):
         if key not in value:
             raise ProblemError(f'{where}: missing key {key!r}')
@@ -142,10 +141,10 @@ def _grid(value: Mapping[str, Any], where: str) -> OccupancyMap:
     allowed = {'grid', 'resolution', 'origin', 'threshold', 'inflation'}
     unknown = set(map(str, value)) - allowed
     if unknown:
-        raise ProblemError(f'{where}: unknown key(s) {", ".join(sorted(k[:40] for k in unknown)[:5])}'
-                           f'; allowed: {", ".join(sorted(allowed))}')
+        raise ProblemError(f'{where}: unknown key(s) {shown_list(unknown)}; '
+                           f'allowed: {", ".join(sorted(allowed))}')
     if 'resolution' not in value:
-        raise ProblemError(f'{where}: missing key \'resolution\'')
+        raise ProblemError(f"{where}: missing key 'resolution'")
     rows = value['grid']
     if isinstance(rows, np.ndarray):
         grid = rows
@@ -325,7 +324,7 @@ class Clearance:
     def label(self, k: int) -> str:
         """How messages name the k-th obstacle (the discs first, then the grid)."""
         n = len(self.radii)
-        return f'disc {k} (center {list(self.centers[k])})' if k < n else 'the occupancy grid'
+        return f'disc {k} (center {self.centers[k].tolist()})' if k < n else 'the occupancy grid'
 
     def pose(self, states: np.ndarray) -> np.ndarray:
         """The pose coordinates of states (N, n) -> (N, dim)."""
@@ -343,7 +342,8 @@ class Clearance:
             grads.append(unit)
             if order >= 2:
                 eye = np.eye(dim) * self.mask[None, :, :, None]
-                hessians.append((eye - unit[..., :, None] * unit[..., None, :]) / r[..., None, None])
+                outer = unit[..., :, None] * unit[..., None, :]
+                hessians.append((eye - outer) / r[..., None, None])
         for f in self.fields:
             d, g, H = f.derivatives(p[:, :2], order)
             values.append((d - f.margin)[:, None])

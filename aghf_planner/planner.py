@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from .constraints import KeepClear
 from .errors import AghfError, ProblemError, SystemDefinitionError
 from .extraction import extract, true_time
-from .constraints import KeepClear
 from .flow import CancelCheck, Discretization, integrate_flow
 from .model import FlowModel, flow_model
 from .problem import Problem, load_problem
@@ -204,7 +204,7 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
                 'free_terminal_time: true, or a larger penalty')
         message = (f'{message}; the integrated path misses the goal by {endpoint_error:.3g} '
                    f'(tolerance {settings.endpoint_tolerance:g}): try {hint}')
-    elif keep_clear is not None and common['stats']['clearance'] < 0:
+    elif keep_clear is not None and common['stats'].get('clearance', 0.0) < 0:
         status = PlanStatus.ENDPOINT_MISSED
         message = f'{message}; {keep_clear.hit_message(common["stats"])}'
     return PlanResult(
