@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ControlTrajectoryPoint.msg"
   "msg/ControlTrajectory.msg"
   "msg/FlowSnapshot.msg"
+  "msg/Obstacle.msg"
   "srv/PlanMotion.srv"
   "action/PlanMotion.action"
   DEPENDENCIES builtin_interfaces geometry_msgs nav_msgs std_msgs

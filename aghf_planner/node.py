@@ -29,6 +29,7 @@ from typing import Any
 
 import rclpy
 import yaml
+from nav_msgs.msg import OccupancyGrid
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -127,6 +128,10 @@ PARAMETERS = (
     ('recording_dir', '.', 'Folder of the recordings; it must exist and be writable', {}),
     ('feedback_period', 0.1, 'Least seconds between two action feedback messages',
      _float_range(0.0, 60.0)),
+    ('map_topic', '',
+     'nav_msgs/OccupancyGrid topic (transient local, as a Nav2 map server) whose latest map '
+     'serves requests without a map of their own; empty = none (read only)',
+     {'read_only': True}),
     ('result_timeout', 60,
      'Seconds an action result stays available after its goal ended (read only); each kept '
      'result holds its plan in memory', {**_int_range(1, 86_400), 'read_only': True}),
@@ -213,6 +218,11 @@ class PlannerNode(Node):
             # plans in memory (+33 kB per 30-point plan measured; a 2000-point one holds more).
             result_timeout=self.get_parameter('result_timeout').value,
         )
+        self._latest_map = None  # issue 13: the map_topic's latest grid
+        map_topic = self.get_parameter('map_topic').value
+        if map_topic:
+            self._map_sub = self.create_subscription(
+                OccupancyGrid, map_topic, self._on_map, LATCHED, callback_group=group)
         self.get_logger().info(
             f'ready: service {self._service.service_name}, action '
             f'{self.resolve_topic_name("~/plan_motion")}'
@@ -256,6 +266,16 @@ class PlannerNode(Node):
             feedback_period=p['feedback_period'],
         )
 
+    # --- the map topic (issue 13) ---------------------------------------------------------------
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        self._latest_map = msg
+
+    def _with_map(self, request):
+        """``request``, given the latest map_topic map when it carries none."""
+        if self._latest_map is not None and not request.map.info.width:
+            request.map = self._latest_map
+        return request
+
     # --- service and action callbacks ------------------------------------------------------------
     def _on_plan(self, request, response):
         return self._serve(request, response, admitted=False)
@@ -295,7 +315,8 @@ class PlannerNode(Node):
         held = admitted
         try:
             settings = self._settings()
-            job = job_from_request(request, settings.defaults, settings.limits, settings.wire)
+            job = job_from_request(self._with_map(request), settings.defaults, settings.limits,
+                                   settings.wire)
             if not held:
                 held = not self._stopping.is_set() and self._admission.try_admit(
                     settings.capacity)

@@ -19,6 +19,8 @@ from aghf_planner.errors import LimitExceededError, ProblemError, SystemDefiniti
 from aghf_planner.problem import Limits, Problem, load_problem, parse_yaml
 from aghf_planner.settings import SolverSettings
 
+from .obstacles import constraint_mapping, fill_constraints, recordable
+
 # The solver settings a request carries; every other one is the core's default.
 WIRE_SOLVER_KEYS = ('penalty', 'grid_points', 's_max')
 UINT32_MAX = 2**32 - 1
@@ -92,6 +94,7 @@ def problem_mapping(request: Any, defaults: RequestDefaults = RequestDefaults())
             'grid_points': int(_or_default(int(request.grid_points), defaults.grid_points)),
             's_max': _or_default(float(request.s_max), defaults.s_max),
         },
+        **constraint_mapping(request),
     }
 
 
@@ -119,7 +122,7 @@ def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults()
     problem = load_problem(mapping, limits)
     return PlanJob(
         problem=problem,
-        mapping=mapping,
+        mapping=recordable(mapping),
         timeout=min(_or_default(timeout, defaults.timeout), wire.max_timeout),
         frame_id=request.frame_id or defaults.frame_id,
         record=bool(request.record),
@@ -165,7 +168,7 @@ def request_from_mapping(mapping: Mapping[str, Any], request_type: type, *,
             )
     system = mapping['system']
     settings = problem.solver
-    return request_type(
+    request = request_type(
         system=system if isinstance(system, str) else problem.system.name,
         system_definition='' if isinstance(system, str) else yaml.safe_dump(
             _plain(system), sort_keys=False),
@@ -183,6 +186,8 @@ def request_from_mapping(mapping: Mapping[str, Any], request_type: type, *,
         frame_id=frame_id,
         record=record,
     )
+    fill_constraints(request, problem)
+    return request
 
 
 def _plain(value: Any) -> Any:

@@ -20,6 +20,7 @@ from aghf_interfaces.msg import ControlTrajectory, ControlTrajectoryPoint
 from aghf_planner.result import PlanResult, Snapshot
 
 from .errors import ErrorCode, error_code_for
+from .obstacles import fill_clearance
 
 NS = 1_000_000_000
 MAX_MESSAGE_CHARS = 1000
@@ -123,6 +124,7 @@ def fill_answer(answer: Any, result: PlanResult, *, pose_map: Mapping[str, str],
     answer.endpoint_error = float(result.endpoint_error)
     answer.planning_time = float(result.solve_seconds)
     answer.recording = recording
+    fill_clearance(answer, result)
     if len(result.time):
         answer.path = path_from_result(result, pose_map, frame_id, stamp)
         answer.controls = trajectory_from_result(result, frame_id, stamp)
@@ -140,6 +142,7 @@ def fill_error(answer: Any, error: BaseException | ErrorCode, message: str = '',
     answer.terminal_time = answer.energy = answer.endpoint_error = math.nan
     answer.planning_time = float(planning_time)
     answer.recording = ''
+    fill_clearance(answer)
     return answer
 
 

@@ -34,6 +34,11 @@ REQUEST_FIELDS = {
     'timeout': 'double',
     'frame_id': 'string',
     'record': 'boolean',
+    'obstacles': 'sequence<aghf_interfaces/Obstacle>',
+    'map': 'nav_msgs/OccupancyGrid',
+    'map_threshold': 'double',
+    'map_inflation': 'double',
+    'control_bounds': 'sequence<double>',
 }
 RESPONSE_FIELDS = {
     'error_code': 'uint16',
@@ -45,6 +50,9 @@ RESPONSE_FIELDS = {
     'endpoint_error': 'double',
     'planning_time': 'double',
     'recording': 'string',
+    'clearance': 'double',
+    'min_distance': 'double',
+    'bounds_hold': 'boolean',
 }
 ERROR_CODES = {
     'NONE': 0,
