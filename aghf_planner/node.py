@@ -270,11 +270,15 @@ class PlannerNode(Node):
     def _on_map(self, msg: OccupancyGrid) -> None:
         self._latest_map = msg
 
-    def _with_map(self, request):
-        """``request``, given the latest map_topic map when it carries none."""
-        if self._latest_map is not None and not request.map.info.width:
-            request.map = self._latest_map
-        return request
+    def _job(self, request, settings: Settings) -> PlanJob:
+        """The request's job; with the latest map_topic map when it carries none and its
+        system has a pose x, y (a system without one plans as if there were no map)."""
+        job = job_from_request(request, settings.defaults, settings.limits, settings.wire)
+        if (self._latest_map is None or request.map.info.width
+                or not {'x', 'y'} <= set(job.problem.system.pose_map())):
+            return job
+        request.map = self._latest_map
+        return job_from_request(request, settings.defaults, settings.limits, settings.wire)
 
     # --- service and action callbacks ------------------------------------------------------------
     def _on_plan(self, request, response):
@@ -315,8 +319,7 @@ class PlannerNode(Node):
         held = admitted
         try:
             settings = self._settings()
-            job = job_from_request(self._with_map(request), settings.defaults, settings.limits,
-                                   settings.wire)
+            job = self._job(request, settings)
             if not held:
                 held = not self._stopping.is_set() and self._admission.try_admit(
                     settings.capacity)

@@ -22,5 +22,8 @@ aghf_planner:
     recording_dir: .
     # Least seconds between two action feedback messages, [0, 60].
     feedback_period: 0.1
+    # nav_msgs/OccupancyGrid topic whose latest map serves requests without one; empty = none,
+    # read only.
+    map_topic: ''
     # Seconds a finished action goal's result stays available, [1, 86400], read only.
     result_timeout: 60
