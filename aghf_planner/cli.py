@@ -118,7 +118,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     if args.plot:
         from .plotting import plot_energy_sweep, write_plots
 
-        files = write_plots(result, snapshots, args.plot)
+        files = write_plots(result, snapshots, args.plot,
+                            problem.obstacles.describe(cells=True) if problem.obstacles else ())
         if sweep is not None:
             points = sweep_terminal_time(problem, sweep)
             files.append(plot_energy_sweep(

@@ -87,13 +87,15 @@ class Obstacles:
         """How many pose coordinates the obstacles use (2 or 3)."""
         return max([len(d.center) for d in self.discs] + [2] * bool(self.maps), default=2)
 
-    def describe(self) -> list[dict[str, Any]]:
-        """Plain, JSON-able description (plan.json, recordings); a grid by its size only."""
+    def describe(self, cells: bool = False) -> list[dict[str, Any]]:
+        """Plain, JSON-able description (plan.json, recordings); a grid by its size only, or
+        with its cells (an array) when asked (for plots)."""
         out: list[dict[str, Any]] = [
             {'center': list(d.center), 'radius': d.radius, 'margin': d.margin}
             for d in self.discs
         ]
-        out += [{'grid_shape': list(m.grid.shape), 'resolution': m.resolution,
+        out += [{**({'grid': m.grid} if cells else {}),
+                 'grid_shape': list(m.grid.shape), 'resolution': m.resolution,
                  'origin': list(m.origin), 'threshold': m.threshold,
                  'inflation': m.inflation} for m in self.maps]
         return out

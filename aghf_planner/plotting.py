@@ -6,7 +6,7 @@ draw the same pictures. matplotlib runs headless (Agg).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -52,22 +52,61 @@ def pick_snapshots(snapshots: Sequence[Snapshot], count: int = 4) -> list[Snapsh
     return [snapshots[i] for i in sorted(chosen)]
 
 
-def plot_curve_evolution(snapshots: Sequence[Snapshot], names: Sequence[str], path: Path) -> Path:
+Obstacles = Sequence[Mapping]
+"""Obstacles as :meth:`aghf_planner.obstacles.Obstacles.describe` gives them (a grid drawn
+only when it carries its cells)."""
+
+
+def draw_obstacles(ax, obstacles: Obstacles, z_range: tuple[float, float] | None = None) -> None:
+    """Discs (with their margins dashed) and occupied grid cells in the (x, y) plane; in a 3-D
+    panel the discs as cylinders over ``z_range`` (the drawn curve's third state)."""
+    phi = np.linspace(0, 2 * np.pi, 73)
+    for o in obstacles:
+        if 'radius' in o:
+            cx, cy = o['center'][:2]
+            r, m = o['radius'], o.get('margin', 0.0)
+            if z_range is None:
+                ax.fill(cx + r * np.cos(phi), cy + r * np.sin(phi), color='0.6', alpha=0.6)
+                if m > 0:
+                    ax.plot(cx + (r + m) * np.cos(phi), cy + (r + m) * np.sin(phi), 'k:', lw=1)
+            else:
+                z = np.array(z_range)
+                ax.plot_surface(cx + r * np.cos(phi)[None], cy + r * np.sin(phi)[None],
+                                np.repeat(z[:, None], len(phi), axis=1), color='0.6', alpha=0.3)
+        elif 'grid' in o and z_range is None:
+            cells = np.asarray(o['grid'])
+            occupied = np.ma.masked_where((cells < o.get('threshold', 50)) & (cells >= 0),
+                                          np.ones(cells.shape))
+            h, w = cells.shape
+            x0, y0 = o['origin']
+            res = o['resolution']
+            ax.imshow(occupied, origin='lower', cmap='Greys', vmin=0, vmax=1.5, alpha=0.6,
+                      extent=(x0, x0 + w * res, y0, y0 + h * res))
+
+
+def plot_curve_evolution(snapshots: Sequence[Snapshot], names: Sequence[str], path: Path,
+                         obstacles: Obstacles = ()) -> Path:
     """The curve in (x, y, theta) (or the first states) at several s, one panel each."""
     chosen = pick_snapshots(snapshots)
     idx = _axes_states(names)
     fig = plt.figure(figsize=FIGSIZE, dpi=DPI)
     cols = 2 if len(chosen) > 1 else 1
     rows = int(np.ceil(len(chosen) / cols))
+    zs = [float(f(sn.states[:, idx[-1]])) for sn in chosen for f in (np.min, np.max)]
+    z_range = (min(zs), max(zs)) if zs else (0.0, 1.0)  # one cylinder height for every panel
     for k, snap in enumerate(chosen):
         X = snap.states
         if len(idx) == 3:
             ax = fig.add_subplot(rows, cols, k + 1, projection='3d')
             ax.plot(X[:, idx[0]], X[:, idx[1]], X[:, idx[2]], 'k-', lw=1.5)
             ax.set_zlabel(names[idx[2]])
+            if [names[i] for i in idx[:2]] == ['x', 'y']:
+                draw_obstacles(ax, obstacles, z_range)
         else:
             ax = fig.add_subplot(rows, cols, k + 1)
             ax.plot(X[:, idx[0]], X[:, idx[1]], 'k-', lw=1.5)
+            if [names[i] for i in idx[:2]] == ['x', 'y']:
+                draw_obstacles(ax, obstacles)
         ax.set_xlabel(names[idx[0]])
         ax.set_ylabel(names[idx[1]])
         ax.set_title(f's = {snap.s:.3g}   A = {snap.action:.4g}', fontsize=9)
@@ -86,12 +125,14 @@ def plot_controls(result: PlanResult, path: Path) -> Path:
     return _save(fig, path, ax)
 
 
-def plot_path(result: PlanResult, final_curve: Snapshot | None, path: Path) -> Path:
+def plot_path(result: PlanResult, final_curve: Snapshot | None, path: Path,
+              obstacles: Obstacles = ()) -> Path:
     """The integrated path against the flowed curve (in the plane, or each state in time)."""
     names = list(result.state_names)
     fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
     if 'x' in names and 'y' in names:
         ix, iy = names.index('x'), names.index('y')
+        draw_obstacles(ax, obstacles)
         ax.plot(result.states[:, ix], result.states[:, iy], 'b-', lw=2, label='integrated path')
         if final_curve is not None:
             ax.plot(final_curve.states[:, ix], final_curve.states[:, iy], 'r--', lw=1,
@@ -136,19 +177,20 @@ def plot_energy_sweep(times: Sequence[float], energies: Sequence[float], free_t:
     return _save(fig, path, ax)
 
 
-def write_plots(result: PlanResult, snapshots: Sequence[Snapshot], out_dir: str | Path
-                ) -> list[Path]:
-    """All the figures of one plan into ``out_dir``; returns the files written."""
+def write_plots(result: PlanResult, snapshots: Sequence[Snapshot], out_dir: str | Path,
+                obstacles: Obstacles = ()) -> list[Path]:
+    """All the figures of one plan into ``out_dir`` (the obstacles drawn in the plane);
+    returns the files written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     if snapshots:
         written.append(plot_curve_evolution(snapshots, result.state_names,
-                                            out / PLOT_NAMES[0]))
+                                            out / PLOT_NAMES[0], obstacles))
     if result.time.size:
         written.append(plot_controls(result, out / PLOT_NAMES[1]))
         written.append(plot_path(result, snapshots[-1] if snapshots else None,
-                                 out / PLOT_NAMES[2]))
+                                 out / PLOT_NAMES[2], obstacles))
     if len(result.action_history):
         written.append(plot_action(result.action_history, out / PLOT_NAMES[3]))
     return written

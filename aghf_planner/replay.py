@@ -338,7 +338,9 @@ def run(argv: Sequence[str] | None = None) -> int:
     if args.plot:
         from .plotting import write_plots
 
-        files = write_plots(plan_result(rec), rec.snapshots, args.plot)
+        problem = (rec.problem or {}).get('problem', {})
+        files = write_plots(plan_result(rec), rec.snapshots, args.plot,
+                            problem.get('obstacles') or ())
         if not args.quiet:
             print(f'plots: {", ".join(str(f) for f in files) or "none (nothing to plot)"}')
     if args.publish:

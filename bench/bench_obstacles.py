@@ -26,6 +26,7 @@ CASES = {
     'parking around a disc, T = 2': PARKING,
     'the same, penalty 1e4': {**PARKING, 'solver': {'penalty': 1e4}},
     'the same, free T (from T_g = 2)': {**PARKING, 'free_terminal_time': True},
+    'the same, T = 2, |u| <= 8': {**PARKING, 'control_bounds': 8.0},
     'dynamic unicycle through a gap': {
         'system': 'dynamic_unicycle', 'start': [0, 0.8, 0, 0, 0], 'goal': [3, 0.8, 0, 0, 0],
         'terminal_time': 4.0,

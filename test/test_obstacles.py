@@ -308,3 +308,14 @@ def test_route_goes_around_a_disc():
                             for a, b in zip(line[:-1], line[1:])])
     assert np.min(field.derivatives(dense)[0]) >= 0
     assert np.allclose(line[0], [0, 0]) and np.allclose(line[-1], [1, 0])
+
+
+def test_plots_draw_the_obstacles(parking_around_a_disc, tmp_path):
+    from aghf_planner.plotting import write_plots
+
+    grid = {'grid': corridor_grid(), 'resolution': RESOLUTION, 'origin': [-2.0, -2.0]}
+    plain = write_plots(parking_around_a_disc, [], tmp_path / 'plain')
+    drawn = write_plots(parking_around_a_disc, [], tmp_path / 'drawn', PARKING_DISC + [grid])
+    assert [p.name for p in plain] == [p.name for p in drawn] and drawn
+    for a, b in zip(plain, drawn):
+        assert a.read_bytes() != b.read_bytes() or a.name != 'path.png'
