@@ -26,13 +26,15 @@ CASES = {
     'parking around a disc, T = 2': PARKING,
     'the same, penalty 1e4': {**PARKING, 'solver': {'penalty': 1e4}},
     'the same, free T (from T_g = 2)': {**PARKING, 'free_terminal_time': True},
-    'the same, T = 2, |u| <= 8': {**PARKING, 'control_bounds': 8.0},
+    'the same, u in [-8, 8]': {**PARKING, 'control_bounds': 8.0},
+    'the same, u in [-8, 8], penalty 1e5': {**PARKING, 'control_bounds': 8.0,
+                                            'solver': {'penalty': 1e5}},
     'dynamic unicycle through a gap': {
         'system': 'dynamic_unicycle', 'start': [0, 0.8, 0, 0, 0], 'goal': [3, 0.8, 0, 0, 0],
         'terminal_time': 4.0,
         'obstacles': [{'center': [1.5, 1.3], 'radius': 0.7, 'margin': 0.05},
                       {'center': [1.5, -0.1], 'radius': 0.4, 'margin': 0.05}]},
-    'double integrator |u| <= 1': {
+    'double integrator, u in [-1, 1]': {
         'system': 'double_integrator', 'start': [0, 0], 'goal': [1, 0], 'terminal_time': 2.2,
         'control_bounds': 1.0},
 }

@@ -317,5 +317,5 @@ def test_plots_draw_the_obstacles(parking_around_a_disc, tmp_path):
     plain = write_plots(parking_around_a_disc, [], tmp_path / 'plain')
     drawn = write_plots(parking_around_a_disc, [], tmp_path / 'drawn', PARKING_DISC + [grid])
     assert [p.name for p in plain] == [p.name for p in drawn] and drawn
-    for a, b in zip(plain, drawn):
-        assert a.read_bytes() != b.read_bytes() or a.name != 'path.png'
+    assert (tmp_path / 'plain' / 'path.png').read_bytes() != (
+        tmp_path / 'drawn' / 'path.png').read_bytes()
