@@ -4,8 +4,8 @@
 when the straight line crosses one, and flows in stages, each warm-started from the last steady
 state, raising the obstacle weight while the *integrated* path comes closer than a margin and
 the bound weight while the extracted control leaves its bounds. A stage loop of the solver
-(penalty stages, grid refinement) can call :meth:`KeepClear.discretization` and
-:meth:`KeepClear.satisfied` itself instead of :meth:`KeepClear.flow_in_stages`.
+(penalty stages, grid refinement) can instead build its discretisations with
+:meth:`KeepClear.terms` and ask :meth:`KeepClear.raises` after each stage which weights to raise.
 """
 
 from __future__ import annotations
@@ -113,16 +113,21 @@ class KeepClear:
 
     # -- the stages -----------------------------------------------------------------------------
 
+    def terms(self, obstacle_weight: float, bound_weight: float) -> tuple:
+        """The penalties at these weights, for ``Discretization(..., terms=...)``."""
+        model, out = self.model, []
+        if self.field is not None:
+            out.append(ObstaclePenalty(self.field, obstacle_weight, model.n))
+        if self.bounds is not None:
+            out.append(ControlPenalty(self.bounds, bound_weight, model.control_slice,
+                                      model.n, model.scale_index))
+        return tuple(out)
+
     def discretization(self, disc: Discretization, penalty: float, obstacle_weight: float,
                        bound_weight: float) -> Discretization:
-        """``disc`` with this dynamics penalty and the obstacle and bound penalties."""
-        model, terms = self.model, []
-        if self.field is not None:
-            terms.append(ObstaclePenalty(self.field, obstacle_weight, model.n))
-        if self.bounds is not None:
-            terms.append(ControlPenalty(self.bounds, bound_weight, model.control_slice,
-                                        model.n, model.scale_index))
-        return Discretization(model, disc.grid, disc.fixed, penalty, terms)
+        """``disc``'s grid with this dynamics penalty and the penalties at these weights."""
+        return Discretization(self.model, disc.grid, disc.fixed, penalty,
+                              self.terms(obstacle_weight, bound_weight))
 
     def raises(self, disc: Discretization, X: np.ndarray, ex: Extraction) -> tuple[bool, ...]:
         """Which weights to raise: (dynamics penalty, obstacle, bound); none when all hold.

@@ -31,6 +31,8 @@ from .errors import LimitExceededError, ProblemError, shown_list
 
 MAX_DISCS = 256
 MAX_GRID_CELLS = 4_000_000
+MAX_MAGNITUDE = 1e6
+"""No coordinate, radius, margin, resolution or bound may be larger in size."""
 DISC_BUFFER = 0.02
 """The penalty's target lies this fraction of (radius + margin) beyond a disc's margin."""
 GRID_BUFFER = 0.5
@@ -107,6 +109,8 @@ def _number(value: Any, where: str) -> float:
     out = float(value)
     if not math.isfinite(out):
         raise ProblemError(f'{where}: expected a finite number, got {value!r}')
+    if abs(out) > MAX_MAGNITUDE:
+        raise LimitExceededError(f'{where}: {out:g} is over the limit {MAX_MAGNITUDE:g} in size')
     return out
 
 
@@ -171,8 +175,8 @@ def _grid(value: Mapping[str, Any], where: str) -> OccupancyMap:
     if not np.all(np.isfinite(grid)):
         raise ProblemError(f'{where}.grid: expected finite numbers')
     resolution = _number(value['resolution'], f'{where}.resolution')
-    if resolution <= 0:
-        raise ProblemError(f'{where}.resolution: must be positive, got {resolution:g}')
+    if not resolution >= 1e-6:
+        raise ProblemError(f'{where}.resolution: must be at least 1e-6, got {resolution:g}')
     origin = value.get('origin', (0.0, 0.0))
     if not _sequence(origin) or len(origin) != 2:
         raise ProblemError(f'{where}.origin: expected [x, y]')

@@ -10,6 +10,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
@@ -263,6 +265,8 @@ def test_plan_json_tells_clearance_and_stages(parking_around_a_disc):
     ({'obstacles': [{'grid': np.zeros((3000, 3000)), 'resolution': 1}]},
      'obstacles[0].grid: 9000000 cells is over the limit'),
     ({'obstacles': [{'center': [0, 0], 'radius': 1}] * 300}, 'obstacles: 300 obstacles'),
+    ({'obstacles': [{'center': [1e9, 0], 'radius': 1}]}, 'obstacles[0].center[0]: 1e+09 is over'),
+    ({'control_bounds': 1e300}, 'control_bounds: 1e+300 is over'),
     ({'control_bounds': -1}, 'control_bounds: u_max must be positive'),
     ({'control_bounds': [[1, -1]]}, 'control_bounds[0]: expected lo < hi'),
     ({'control_bounds': [[-1, 1], [-1, 1]]}, 'control_bounds: expected 1 entries'),
@@ -319,3 +323,26 @@ def test_plots_draw_the_obstacles(parking_around_a_disc, tmp_path):
     assert [p.name for p in plain] == [p.name for p in drawn] and drawn
     assert (tmp_path / 'plain' / 'path.png').read_bytes() != (
         tmp_path / 'drawn' / 'path.png').read_bytes()
+
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.text(max_size=5),
+                    st.floats(allow_nan=True, allow_infinity=True))
+junk = st.recursive(scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4),
+    st.dictionaries(st.sampled_from(['center', 'radius', 'margin', 'grid', 'resolution',
+                                     'origin', 'threshold', 'inflation', 'x']), inner,
+                    max_size=5)), max_leaves=20)
+
+
+@settings(max_examples=300, deadline=None, database=None)
+@given(obstacles=junk, bounds=junk)
+def test_any_obstacles_and_bounds_load_or_fail_with_one_line(obstacles, bounds):
+    try:
+        p = load_problem({**PARKING, 'goal': [5, 5, 0], 'obstacles': obstacles,
+                          'control_bounds': bounds})
+    except ProblemError as exc:
+        assert '\n' not in str(exc) and len(str(exc)) < 400
+        assert str(exc).split(':')[0].split('[')[0].split('.')[0] in (
+            'obstacles', 'control_bounds')
+    else:
+        assert p.control_bounds is None or p.control_bounds.shape == (1, 2)
