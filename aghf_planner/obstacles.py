@@ -254,52 +254,83 @@ def bounds_from_spec(value: Any, m: int) -> np.ndarray | None:
 
 
 class _GridField:
-    """The signed distance to the occupied cells of a map, a bicubic spline (value, grad, Hess).
+    """The signed distance to the occupied cells of a map, an interpolating cubic B-spline.
 
     Cell centres carry ``edt(free) - edt(occupied)`` shifted by half a cell (the surface lies
     between the centres); the grid is padded by a ring of occupied cells, and beyond the padded
-    extent the distance goes on falling with the distance to it.
+    extent the distance goes on falling with the distance to it. The spline's coefficients come
+    from ``scipy.ndimage.spline_filter`` once; a point's value, gradient and Hessian from its
+    4 x 4 neighbourhood (C2, a few microseconds a point whatever the map's size).
     """
 
-    def __init__(self, grid_map: OccupancyMap):
-        from scipy.interpolate import RectBivariateSpline
-        from scipy.ndimage import distance_transform_edt
+    PAD = 3
 
-        occ = np.pad(grid_map.occupied, 2, constant_values=True)
+    def __init__(self, grid_map: OccupancyMap):
+        from scipy.ndimage import distance_transform_edt, spline_filter
+
+        occ = np.pad(grid_map.occupied, self.PAD, constant_values=True)
         res = grid_map.resolution
         outside = distance_transform_edt(~occ) * res
         inside = distance_transform_edt(occ) * res
         sdf = np.where(occ, -(inside - 0.5 * res), outside - 0.5 * res)
-        rows, cols = occ.shape
-        self.ys = grid_map.origin[1] + (np.arange(rows) - 1.5) * res
-        self.xs = grid_map.origin[0] + (np.arange(cols) - 1.5) * res
-        self.spline = RectBivariateSpline(self.xs, self.ys, sdf.T, kx=3, ky=3, s=0)
+        self.coefficients = spline_filter(sdf, order=3, mode='mirror')
+        self.res = res
+        # centre of padded cell (0, 0), and the box where the 4 x 4 neighbourhood stays inside
+        self.first = np.array(grid_map.origin) + (0.5 - self.PAD) * res
+        self.shape = np.array(occ.shape[::-1])  # (columns: x, rows: y)
+        self.lo = self.first + res
+        self.hi = self.first + (self.shape - 3) * res
         self.margin = grid_map.inflation
         self.buffer = GRID_BUFFER * res
 
+    @staticmethod
+    def _basis(t: np.ndarray, order: int) -> list[np.ndarray]:
+        """Cubic B-spline weights of the four neighbours (and their derivatives in t)."""
+        u = 1 - t
+        out = [np.stack([u**3, 3 * t**3 - 6 * t**2 + 4, -3 * t**3 + 3 * t**2 + 3 * t + 1,
+                         t**3], axis=-1) / 6]
+        if order >= 1:
+            out.append(np.stack([-u**2, 3 * t**2 - 4 * t, -3 * t**2 + 2 * t + 1, t**2],
+                                axis=-1) / 2)
+        if order >= 2:
+            out.append(np.stack([u, 3 * t - 2, 1 - 3 * t, t], axis=-1))
+        return out
+
     def derivatives(self, p: np.ndarray, order: int):
         """Signed distance (N,), gradient (N, 2) and Hessian (N, 2, 2) (None below ``order``)."""
-        lo = np.array([self.xs[0], self.ys[0]])
-        hi = np.array([self.xs[-1], self.ys[-1]])
-        q = np.clip(p, lo, hi)
+        q = np.clip(p, self.lo, self.hi)
         off = p - q
-        x, y = q[:, 0], q[:, 1]
-        ev = self.spline.ev
-        d = ev(x, y)
         beyond = np.sqrt(np.sum(off**2, axis=1))
-        d = d - beyond
+        index = (q - self.first) / self.res
+        cell = np.minimum(np.floor(index).astype(int), self.shape - 3)
+        t = index - cell
+        bx, by = self._basis(t[:, 0], order), self._basis(t[:, 1], order)
+        k = np.arange(-1, 3)
+        rows, cols = cell[:, 1, None] + k, cell[:, 0, None] + k
+        C = self.coefficients[rows[:, :, None], cols[:, None, :]]
+
+        def ev(wy, wx):
+            return np.einsum('na,nb,nab->n', wy, wx, C)
+
+        d = ev(by[0], bx[0]) - beyond
         if order < 1:
             return d, None, None
-        g = np.stack([ev(x, y, dx=1), ev(x, y, dy=1)], axis=1)
-        out = beyond > 0
-        g[out] = -off[out] / beyond[out, None]  # outside: away from the map, distance falls
+        # q = clip(p): the spline's derivatives along the clamped axes vanish, and the distance
+        # beyond the box, |p - q|, adds its own
+        inside = (off == 0).astype(float)
+        unit = np.divide(off, beyond[:, None], out=np.zeros_like(off), where=beyond[:, None] > 0)
+        g = np.stack([ev(by[0], bx[1]), ev(by[1], bx[0])], axis=1) / self.res * inside - unit
         if order < 2:
             return d, g, None
         H = np.empty((len(p), 2, 2))
-        H[:, 0, 0] = ev(x, y, dx=2)
-        H[:, 1, 1] = ev(x, y, dy=2)
-        H[:, 0, 1] = H[:, 1, 0] = ev(x, y, dx=1, dy=1)
-        H[out] = 0.0
+        H[:, 0, 0] = ev(by[0], bx[2])
+        H[:, 1, 1] = ev(by[2], bx[0])
+        H[:, 0, 1] = H[:, 1, 0] = ev(by[1], bx[1])
+        H *= inside[:, :, None] * inside[:, None, :] / self.res**2
+        clamped = 1.0 - inside
+        curvature = (clamped[:, :, None] * np.eye(2) - unit[:, :, None] * unit[:, None, :])
+        H -= np.divide(curvature, beyond[:, None, None], out=np.zeros_like(curvature),
+                       where=beyond[:, None, None] > 0)
         return d, g, H
 
 
@@ -538,8 +569,8 @@ def route(field: Clearance, start: np.ndarray, goal: np.ndarray) -> np.ndarray |
     for c, r in zip(field.centers, field.radii + field.margins):
         lo, hi = np.minimum(lo, c - r), np.maximum(hi, c + r)
     for f in field.fields:
-        lo[:2] = np.minimum(lo[:2], [f.xs[0], f.ys[0]])
-        hi[:2] = np.maximum(hi[:2], [f.xs[-1], f.ys[-1]])
+        lo[:2] = np.minimum(lo[:2], f.lo)
+        hi[:2] = np.maximum(hi[:2], f.hi)
     span = hi - lo
     pad = 0.25 * max(float(np.max(span)), 1e-3)
     lo, hi = lo - pad, hi + pad

@@ -346,3 +346,52 @@ def test_any_obstacles_and_bounds_load_or_fail_with_one_line(obstacles, bounds):
             'obstacles', 'control_bounds')
     else:
         assert p.control_bounds is None or p.control_bounds.shape == (1, 2)
+
+
+def test_clearance_derivatives_match_finite_differences():
+    grid = np.zeros((40, 60))
+    grid[10:20, 20:30] = 100
+    field = Clearance(Obstacles((Disc((0.2, 0.3), 0.1, 0.05),),
+                                (OccupancyMap(grid, 0.05, (-1.0, -1.0), 50, 0.1),)), (0, 1))
+    p = np.random.default_rng(0).uniform(-1.5, 2.5, (200, 2))  # inside the map and beyond it
+    _, g, H = field.derivatives(p, 2)
+    e = 1e-6
+    for i in range(2):
+        dp = np.eye(2)[i] * e
+        (v1, g1, _), (v0, g0, _) = field.derivatives(p + dp, 2), field.derivatives(p - dp, 2)
+        assert np.max(np.abs((v1 - v0) / (2 * e) - g[:, :, i])) < 1e-6
+        assert np.max(np.abs((g1 - g0) / (2 * e) - H[:, :, :, i])) < 1e-5
+
+
+@pytest.mark.parametrize('free_time', [False, True])
+def test_action_with_penalties_has_the_gradient_and_hessian_of_finite_differences(free_time):
+    from aghf_planner.constraints import KeepClear
+    from aghf_planner.flow import Discretization
+    from aghf_planner.model import flow_model
+    from aghf_planner.planner import fixed_mask, initial_curve
+    from aghf_planner.systems import complement_columns
+
+    problem = load_problem({**PARKING, 'free_terminal_time': free_time,
+                            'obstacles': [{'center': [0.05, 0.5], 'radius': 0.2}],
+                            'control_bounds': 1.0})
+    model = flow_model(problem.system, free_time,
+                       complement_columns(problem.system, np.array(problem.start)))
+    N = 12
+    grid = np.linspace(0, 1, N)
+    X = initial_curve(problem, model, grid) + np.random.default_rng(1).normal(0, 0.1,
+                                                                              (N, model.n))
+    disc = Discretization(model, grid, fixed_mask(problem, model, N), 1000.0,
+                          KeepClear.of(problem, model).terms(100.0, 10.0))
+    xb, v = disc.midpoints(X)
+    assert all(np.max(t.value(xb, disc.residual(X))) > 0 for t in disc.terms)  # both active
+    g, blocks = disc.gradient(X, with_hessian=True)
+    H = disc.sparse(blocks).toarray()
+    e = 1e-6
+    for k in range(X.size):
+        dX = np.zeros(X.size)
+        dX[k] = e
+        up, down = (X.ravel() + dX).reshape(X.shape), (X.ravel() - dX).reshape(X.shape)
+        fd = (disc.action(up) - disc.action(down)) / (2 * e)
+        assert fd == pytest.approx(g.ravel()[k], rel=1e-5, abs=1e-5)
+        fd_row = (disc.gradient(up) - disc.gradient(down)).ravel() / (2 * e)
+        np.testing.assert_allclose(fd_row, H[:, k], rtol=1e-5, atol=1e-4 * np.max(np.abs(H)))
