@@ -334,6 +334,25 @@ class _GridField:
         return d, g, H
 
 
+_FIELDS: dict[tuple, _GridField] = {}
+FIELD_CACHE = 2
+"""Distance fields kept for the next plans (a node's map_topic map serves many requests)."""
+
+
+def _grid_field(grid_map: OccupancyMap) -> _GridField:
+    """The map's distance field, from the cache when the same map was seen lately."""
+    import hashlib
+
+    occupied = grid_map.occupied
+    key = (hashlib.blake2b(np.packbits(occupied).tobytes()).hexdigest(), occupied.shape,
+           grid_map.resolution, grid_map.origin, grid_map.inflation)
+    field = _FIELDS.pop(key, None) or _GridField(grid_map)
+    _FIELDS[key] = field
+    while len(_FIELDS) > FIELD_CACHE:
+        _FIELDS.pop(next(iter(_FIELDS)))
+    return field
+
+
 class Clearance:
     """Clearance (signed distance minus margin) of states to every obstacle, with derivatives.
 
@@ -353,7 +372,7 @@ class Clearance:
                               for d in discs]).reshape(len(discs), dim)
         self.radii = np.array([d.radius for d in discs])
         self.margins = np.array([d.margin for d in discs])
-        self.fields = tuple(_GridField(m) for m in obstacles.maps)
+        self.fields = tuple(_grid_field(m) for m in obstacles.maps)
         self.buffers = np.concatenate([DISC_BUFFER * (self.radii + self.margins),
                                        [f.buffer for f in self.fields]])
         self.count = len(discs) + len(self.fields)
@@ -550,7 +569,9 @@ class ControlPenalty:
 
 
 ROUTE_CELLS = {2: 121, 3: 41}
-"""Cells along the longest side of the search box, for 2-D and 3-D poses."""
+"""Cells along the longest side of the search box, for 2-D and 3-D poses (at least)."""
+MAX_ROUTE_CELLS = 501
+"""With a map, the search uses the map's cells, up to this many along the longest side."""
 
 
 def route(field: Clearance, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
@@ -574,12 +595,15 @@ def route(field: Clearance, start: np.ndarray, goal: np.ndarray) -> np.ndarray |
     span = hi - lo
     pad = 0.25 * max(float(np.max(span)), 1e-3)
     lo, hi = lo - pad, hi + pad
-    h = float(np.max(hi - lo)) / (ROUTE_CELLS.get(dim, 41) - 1)
+    cells = ROUTE_CELLS.get(dim, 41)
+    if field.fields:  # a map: its own cells, up to MAX_ROUTE_CELLS a side
+        cells = max(cells, min(MAX_ROUTE_CELLS, int(np.max(hi - lo) / field.fields[0].res) + 1))
+    h = float(np.max(hi - lo)) / (cells - 1)
     shape = tuple(int(np.ceil((b - a) / h)) + 1 for a, b in zip(lo, hi))
     axes = [a + h * np.arange(k) for a, k in zip(lo, shape)]
-    cells = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, dim)
-    clear = np.min(field.derivatives(cells)[0], axis=1)
-    index = np.arange(cells.shape[0]).reshape(shape)
+    centres = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, dim)
+    clear = np.min(field.derivatives(centres)[0], axis=1)
+    index = np.arange(centres.shape[0]).reshape(shape)
     ends = [int(index[tuple(np.clip(np.rint((p - lo) / h).astype(int), 0,
                                     np.array(shape) - 1))]) for p in (start, goal)]
     free = clear >= 0
@@ -598,14 +622,14 @@ def route(field: Clearance, start: np.ndarray, goal: np.ndarray) -> np.ndarray |
         cols.append(b[ok])
         weights.append(h * np.linalg.norm(step) * 0.5 * (soft[a[ok]] + soft[b[ok]]))
     graph = coo_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
-                       shape=(cells.shape[0],) * 2).tocsr()
+                       shape=(centres.shape[0],) * 2).tocsr()
     dist, pred = dijkstra(graph, directed=False, indices=ends[0], return_predecessors=True)
     if not np.isfinite(dist[ends[1]]):
         return None
     path = [ends[1]]
     while path[-1] != ends[0]:
         path.append(int(pred[path[-1]]))
-    points = cells[path[::-1]]
+    points = centres[path[::-1]]
     points[0], points[-1] = start, goal
     return _pull_taut(field, points, clear[path[::-1]], h)
 
