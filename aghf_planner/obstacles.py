@@ -3,7 +3,7 @@
 Obstacles live in the pose coordinates of the system (:meth:`System.pose_map`: x, y[, z]):
 discs/spheres with a radius and a clearance margin, and occupancy grids (the content of a
 nav_msgs/OccupancyGrid as numpy) turned into a signed distance field by
-``scipy.ndimage.distance_transform_edt`` and a bicubic spline, so that the penalty has a
+``scipy.ndimage.distance_transform_edt`` and a cubic B-spline, so that the penalty has a
 continuous gradient and Hessian for the flow's Jacobian and the Newton polish.
 
 The *clearance* of a point to an obstacle is its signed distance to the obstacle's surface minus
