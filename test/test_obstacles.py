@@ -108,6 +108,23 @@ def test_dynamic_unicycle_goes_through_the_gap_between_two_discs():
     assert 0.3 < at_gap < 0.6
 
 
+POINT_3D = {'name': 'point3', 'states': ['x', 'y', 'z', 'vx', 'vy', 'vz'],
+            'controls': ['ax', 'ay', 'az'], 'drift': ['vx', 'vy', 'vz', 0, 0, 0],
+            'inputs': [[0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]}
+
+
+def test_a_point_in_space_goes_round_a_sphere_on_its_way():
+    sphere = {'center': [1.0, 0.0, 0.0], 'radius': 0.4, 'margin': 0.05}
+    start, goal = [0.0] * 6, [2.0, 0, 0, 0, 0, 0]
+    r = ap.plan({'system': POINT_3D, 'start': start, 'goal': goal, 'terminal_time': 2.0,
+                 'obstacles': [sphere]}, timeout=120)
+    assert r.status is ap.PlanStatus.CONVERGED, r.message
+    path = integrate(r, start, lambda x, u: np.concatenate([x[3:], u]))
+    assert_reaches(r, path, goal)
+    distance = np.linalg.norm(path[:, :3] - sphere['center'], axis=1) - 0.45
+    assert np.min(distance) >= -5e-3
+
+
 # ---- control bounds --------------------------------------------------------------------------
 
 def bounded_rest_to_rest(T, distance=1.0):
