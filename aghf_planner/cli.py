@@ -75,6 +75,9 @@ def summary(result: PlanResult) -> str:
         f'status: {result.status.name} ({int(result.status)}): {result.message}\n'
         f'T = {result.terminal_time:.6g}  E = {result.energy:.6g}  '
         f'endpoint error = {result.endpoint_error:.3g}  solve = {result.solve_seconds:.3f} s'
+        + ''.join(f'  {key} = {result.stats[key]:.3g}' for key in ('clearance', 'min_distance')
+                  if result.stats.get(key) is not None)
+        + ('  bounds hold' if result.stats.get('bounds_hold') else '')
     )
 
 

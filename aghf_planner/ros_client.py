@@ -249,7 +249,8 @@ def summary(answer: Any) -> str:
     """The line a person reads after a plan."""
     return (f'{error_name(answer.error_code)}: T = {answer.terminal_time:.6g} s  '
             f'E = {answer.energy:.6g}  endpoint error = {answer.endpoint_error:.3g}  '
-            f'({len(answer.controls.points)} samples, planned in {answer.planning_time:.3f} s)')
+            f'({len(answer.controls.points)} samples, planned in {answer.planning_time:.3f} s)'
+            + (f'  clearance = {answer.clearance:.3g}' if math.isfinite(answer.clearance) else ''))
 
 
 def run(argv: Sequence[str]) -> int:

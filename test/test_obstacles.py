@@ -265,6 +265,9 @@ def test_plan_json_tells_clearance_and_stages(parking_around_a_disc):
     stats = data['stats']
     assert stats['clearance'] >= 0 and stats['min_distance'] >= 0.05
     assert stats['constraint_stages'][-1]['clearance'] == stats['clearance']
+    from aghf_planner.cli import summary
+
+    assert f"clearance = {stats['clearance']:.3g}" in summary(parking_around_a_disc)
 
 
 @pytest.mark.parametrize('spec, field', [
