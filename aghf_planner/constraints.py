@@ -49,16 +49,19 @@ class KeepClear:
     model: FlowModel
     field: Clearance | None
     bounds: np.ndarray | None
+    required: float = 0.0
+    """The least clearance the path must keep: 0, or a start's or goal's own when it lies
+    within a margin (the plan may come as close as they are, nowhere closer)."""
 
     @classmethod
     def of(cls, problem: Problem, model: FlowModel) -> KeepClear | None:
         """The hook for ``problem``, or None without obstacles and bounds.
 
-        Refuses (ProblemError) a start or goal whose fixed pose lies within a margin.
+        Refuses (ProblemError) a start or goal whose fixed pose lies inside an obstacle.
         """
         if problem.obstacles is None and problem.control_bounds is None:
             return None
-        field = None
+        field, required = None, 0.0
         if problem.obstacles is not None:
             system = problem.system
             index = pose_indices(system.states, system.pose_map(), problem.obstacles.dimension)
@@ -68,12 +71,18 @@ class KeepClear:
                 if any(free[i] for i in index):
                     continue
                 c = field.of_states(np.array([state]))[0]
-                if c.min() < 0:
-                    k = int(np.argmin(c))
+                distance = c + field.all_margins
+                if distance.min() < 0:
+                    k = int(np.argmin(distance))
                     raise ProblemError(
-                        f'{key}: within the margin of {field.label(k)} (clearance '
-                        f'{c[k]:.3g} < 0): no plan can keep clear of it')
-        return cls(model, field, problem.control_bounds)
+                        f'{key}: inside {field.label(k)} (signed distance '
+                        f'{distance[k]:.3g} < 0): no plan can keep clear of it')
+                required = min(required, float(c.min()))
+        return cls(model, field, problem.control_bounds, required)
+
+    def keeps_clear(self, clearance: float | None) -> bool:
+        """Whether a path's (or curve's) smallest clearance is enough."""
+        return clearance is None or clearance >= self.required
 
     # -- the initial curve --------------------------------------------------------------------
 
@@ -86,10 +95,10 @@ class KeepClear:
         field = self.field
         if field is None or problem.initial_curve is not None:
             return X0
-        if field.minimum(X0) >= 0:
+        if self.keeps_clear(field.minimum(X0)):
             return X0
         pose = field.pose(X0)
-        polyline = route(field, pose[0], pose[-1])
+        polyline = route(field, pose[0], pose[-1], self.required)
         if polyline is None:
             return None
         X = X0.copy()
@@ -106,7 +115,8 @@ class KeepClear:
         stages = stats.get('constraint_stages', [])
         weight = stages[-1]['obstacle_weight'] if stages else OBSTACLE_WEIGHT
         return (f'the integrated path comes within the margin of an obstacle (clearance '
-                f'{stats["clearance"]:.3g} < 0, signed distance {stats["min_distance"]:.3g}) '
+                f'{stats["clearance"]:.3g} < {self.required:.3g}, signed distance '
+                f'{stats["min_distance"]:.3g}) '
                 f'after {len(stages)} stage(s) up to obstacle weight {weight:g}: the goal may '
                 'not be reachable clear of the obstacles in this time; try a longer '
                 'terminal_time, an initial_curve around them or more grid_points')
@@ -138,8 +148,8 @@ class KeepClear:
         bounds.
         """
         m = self.measure(disc, X, ex)
-        path_clear = m.get('clearance', 0.0) >= 0
-        curve_clear = self.field is None or self.field.minimum(X) >= 0
+        path_clear = self.keeps_clear(m.get('clearance'))
+        curve_clear = self.field is None or self.keeps_clear(self.field.minimum(X))
         within = m.get('control_bound_violation', 0.0) <= 0
         return (curve_clear and not path_clear, not curve_clear, not within)
 

@@ -422,12 +422,16 @@ class Clearance:
             return math.inf
         return float(np.min(self.of_states(states)))
 
+    @property
+    def all_margins(self) -> np.ndarray:
+        """The margin of every obstacle, (K,): the discs', then the grid's inflation."""
+        return np.concatenate([self.margins, [f.margin for f in self.fields]])
+
     def distance(self, states: np.ndarray) -> float:
         """The smallest signed distance to an obstacle's surface along states (no margin)."""
         if len(states) == 0 or self.count == 0:
             return math.inf
-        margins = np.concatenate([self.margins, [f.margin for f in self.fields]])
-        return float(np.min(self.of_states(states) + margins))
+        return float(np.min(self.of_states(states) + self.all_margins))
 
 
 def pose_indices(states: Sequence[str], pose_map: Mapping[str, str], dim: int) -> tuple[int, ...]:
@@ -574,11 +578,13 @@ MAX_ROUTE_CELLS = 501
 """With a map, the search uses the map's cells, up to this many along the longest side."""
 
 
-def route(field: Clearance, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+def route(field: Clearance, start: np.ndarray, goal: np.ndarray, floor: float = 0.0
+          ) -> np.ndarray | None:
     """A polyline of poses from ``start`` to ``goal`` clear of every obstacle, or None.
 
     Dijkstra (scipy.sparse.csgraph) on a grid of the pose box around start, goal and the
-    obstacles, 8- (26-) connected, cells with a negative clearance blocked and cells near the
+    obstacles, 8- (26-) connected, cells with a clearance below ``floor`` (0, or less for a
+    start or goal within a margin) blocked and cells near the
     obstacles made dearer (so the route keeps some room for the flow); then pulled taut: a
     vertex is skipped where the straight segment is no closer to an obstacle than the grid path.
     """
@@ -606,7 +612,7 @@ def route(field: Clearance, start: np.ndarray, goal: np.ndarray) -> np.ndarray |
     index = np.arange(centres.shape[0]).reshape(shape)
     ends = [int(index[tuple(np.clip(np.rint((p - lo) / h).astype(int), 0,
                                     np.array(shape) - 1))]) for p in (start, goal)]
-    free = clear >= 0
+    free = clear >= floor
     free[ends] = True
     soft = 1.0 + 2.0 * np.exp(-np.maximum(clear, 0.0) / (3 * h))
     rows, cols, weights = [], [], []

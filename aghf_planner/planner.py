@@ -204,7 +204,7 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
                 'free_terminal_time: true, or a larger penalty')
         message = (f'{message}; the integrated path misses the goal by {endpoint_error:.3g} '
                    f'(tolerance {settings.endpoint_tolerance:g}): try {hint}')
-    elif keep_clear is not None and common['stats'].get('clearance', 0.0) < 0:
+    elif keep_clear is not None and not keep_clear.keeps_clear(common['stats'].get('clearance')):
         status = PlanStatus.ENDPOINT_MISSED
         message = f'{message}; {keep_clear.hit_message(common["stats"])}'
     return PlanResult(

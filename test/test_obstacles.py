@@ -233,8 +233,21 @@ def test_corridor_with_a_turn_on_an_occupancy_grid(as_list):
 def test_goal_inside_an_obstacle_is_refused_up_front():
     r = ap.plan({**PARKING, 'obstacles': [{'center': [0.0, 1.1], 'radius': 0.2}]})
     assert r.status is ap.PlanStatus.INVALID_PROBLEM
-    assert r.message.startswith('goal: within the margin of disc 0')
+    assert r.message.startswith('goal: inside disc 0')
     assert '\n' not in r.message
+
+
+def test_start_within_a_margin_plans_no_closer_than_it_starts():
+    # a robot parked 2 cm from a disc whose margin is 10 cm: it may leave, never come closer
+    disc = {'center': [0.0, 0.32], 'radius': 0.3, 'margin': 0.1}
+    start, goal = [0, 0, 0, 0, 0], [2.0, 0.5, 0, 0, 0]
+    r = ap.plan({'system': 'dynamic_unicycle', 'start': start, 'goal': goal,
+                 'terminal_time': 4.0, 'obstacles': [disc]}, timeout=120)
+    assert r.status is ap.PlanStatus.CONVERGED, r.message
+    path = integrate(r, start, dynamic_unicycle)
+    assert_reaches(r, path, goal)
+    assert disc_clearance(path, [disc]) >= -0.08 - 5e-3
+    assert r.stats['clearance'] >= -0.08 - 1e-9
 
 
 def test_walled_off_goal_fails_clearly():
