@@ -190,7 +190,7 @@ class KeepClear:
             ex = extract(stage_disc, flow.curve, settings.substeps, self.bounds)
             raise_ = self.raises(stage_disc, flow.curve, ex)
             stages.append({'penalty': weights[0], 'obstacle_weight': weights[1],
-                           'bound_weight': weights[2], 's_final': s_offset + flow.s_final,
+                           'bound_weight': weights[2], 's_final': float(s_offset + flow.s_final),
                            **self.measure(stage_disc, flow.curve, ex)})
             if not any(raise_):
                 break
