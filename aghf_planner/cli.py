@@ -59,6 +59,9 @@ def summary(result: PlanResult) -> str:
         f'status: {result.status.name} ({int(result.status)}): {result.message}\n'
         f'T = {result.terminal_time:.6g}  E = {result.energy:.6g}  '
         f'endpoint error = {result.endpoint_error:.3g}  solve = {result.solve_seconds:.3f} s'
+        + ''.join(f'  {key} = {result.stats[key]:.3g}' for key in ('clearance', 'min_distance')
+                  if result.stats.get(key) is not None)
+        + ('  bounds hold' if result.stats.get('bounds_hold') else '')
     )
 
 
@@ -102,7 +105,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     if args.plot:
         from .plotting import plot_energy_sweep, write_plots
 
-        files = write_plots(result, snapshots, args.plot)
+        files = write_plots(result, snapshots, args.plot,
+                            problem.obstacles.describe(cells=True) if problem.obstacles else ())
         if sweep is not None:
             points = sweep_terminal_time(problem, sweep, result, args.timeout)
             files.append(plot_energy_sweep(

@@ -29,13 +29,20 @@ class Extraction:
     energy: float
 
 
-def extract(disc: Discretization, X: np.ndarray, substeps: int = 1) -> Extraction:
-    """Controls at the nodes in true time, T, E and the integrated path for curve ``X``."""
+def extract(disc: Discretization, X: np.ndarray, substeps: int = 1,
+            control_bounds: np.ndarray | None = None) -> Extraction:
+    """Controls at the nodes in true time, T, E and the integrated path for curve ``X``.
+
+    With ``control_bounds`` (m, 2) the nodal controls are clipped to them before the path is
+    integrated, so the returned controls respect the bounds and the path is what they drive.
+    """
     model = disc.model
     time, u_mid, _ = _true_inputs(disc, X)
     c = disc.residual(X)[:, model.control_slice]
     energy = float(np.sum(disc.dt * np.sum(c**2, axis=1)))
     controls = _nodal(time, u_mid)
+    if control_bounds is not None:
+        controls = np.clip(controls, control_bounds[:, 0], control_bounds[:, 1])
     states = integrate_path(model.dynamics, X[0, : model.system.n], time, controls, substeps)
     return Extraction(
         time=time,

@@ -14,12 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from .constraints import BOUND_WEIGHT, MAX_WEIGHT, OBSTACLE_WEIGHT, STAGE_FACTOR, KeepClear
 from .errors import AghfError, ProblemError, SystemDefinitionError
 from .flow import CancelCheck, Discretization, FlowResult, integrate_flow, newton_polish
 from .model import FlowModel, flow_model
 from .problem import Limits, Problem, load_problem
 from .result import PlanResult, PlanStatus, Snapshot
-from .stages import Stage, refine_grid, tighten
+from .stages import Stage, Tightened, refine_grid, tighten
 from .systems import complement_columns
 
 log = logging.getLogger(__name__)
@@ -31,6 +32,8 @@ PTC_MAX_ITER = 60
 """The coarse flow: implicit-Euler steps from s = 1e-5, doubled while the action falls as
 predicted, for at most 60 steps (the parking flow settles in about 40)."""
 SNAPSHOT_EVERY = 2
+CONSTRAINT_STAGES = 8
+"""At most this many raises of the obstacle, bound or dynamics weights (constraints.py)."""
 
 
 def snapshot_schedule(count: int, s_max: float) -> tuple[float, ...]:
@@ -151,11 +154,15 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
     except (ValueError, ZeroDivisionError) as exc:
         raise SystemDefinitionError(f'system: F_bar = [F_c | F] is not invertible ({exc})'
                                     ) from None
-    run = _Run(problem, model, grid, on_snapshot, should_stop, deadline)
+    run = _Run(problem, model, grid, on_snapshot, should_stop, deadline,
+               KeepClear.of(problem, model))
     guesses = _time_guesses(problem)
     tried = []
     for guess in guesses:
-        attempt = run.attempt(replace(problem, terminal_time=guess))
+        try:
+            attempt = run.attempt(replace(problem, terminal_time=guess))
+        except _Stopped as stop:  # no route clear of the obstacles
+            return _failure(stop.status, stop.message, t_start)
         tried.append(guess)
         if not attempt.flow.runaway:
             break
@@ -180,6 +187,11 @@ def _flow_result(status: PlanStatus, message: str, X: np.ndarray, history: list,
                       polish_iterations=polish, residual=residual)
 
 
+def _resampled(X: np.ndarray, grid: np.ndarray, new_grid: np.ndarray) -> np.ndarray:
+    """Curve ``X`` on ``grid`` linearly interpolated onto ``new_grid``."""
+    return np.column_stack([np.interp(new_grid, grid, X[:, i]) for i in range(X.shape[1])])
+
+
 def _time_guesses(problem: Problem) -> list[float]:
     """The terminal-time guesses tried in turn: the user's, then halved (free T only)."""
     if not problem.free_terminal_time:
@@ -195,15 +207,22 @@ class _Attempt:
     flow: FlowResult
     disc: Discretization
     stages: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
 
 
 class _Run:
     """The pieces every attempt of one plan shares: model, grid, callbacks, deadline."""
 
-    def __init__(self, problem, model, grid, on_snapshot, should_stop, deadline):
+    def __init__(self, problem, model, grid, on_snapshot, should_stop, deadline, keep_clear):
         self.problem, self.model, self.grid = problem, model, grid
         self.on_snapshot, self.should_stop, self.deadline = on_snapshot, should_stop, deadline
         self.limits_penalty = Limits().max_penalty
+        self.keep_clear: KeepClear | None = keep_clear
+        self.weights = (OBSTACLE_WEIGHT, BOUND_WEIGHT)
+
+    def terms(self) -> tuple:
+        """The obstacle and control-bound penalties at the current weights (or none)."""
+        return () if self.keep_clear is None else self.keep_clear.terms(*self.weights)
 
     def check(self) -> None:
         """Raise when cancelled or past the deadline (inside the stages' polish)."""
@@ -229,22 +248,28 @@ class _Run:
         """
         settings, model, grid = problem.solver, self.model, self.grid
         X0 = initial_curve(problem, model, grid)
+        if self.keep_clear is not None:  # around the obstacles when the line crosses one
+            X0 = self.keep_clear.initial_curve(problem, X0, grid)
+            if X0 is None:
+                raise _Stopped(PlanStatus.ENDPOINT_MISSED, self.keep_clear.walled_off())
         check_invertible(model, X0, grid, 'initial')
         disc = Discretization(model, grid, fixed_mask(problem, model, len(grid)),
-                              settings.penalty)
+                              settings.penalty, self.terms())
         if 3 <= settings.coarse_grid_points < len(grid):
-            fast = self.coarse_to_fine(problem, disc)
+            fast = self.coarse_to_fine(problem, disc, X0)
             if fast is not None:
                 return fast
         return self.full_flow(problem, disc, X0)
 
-    def coarse_to_fine(self, problem: Problem, disc: Discretization) -> _Attempt | None:
+    def coarse_to_fine(self, problem: Problem, disc: Discretization, X0: np.ndarray
+                       ) -> _Attempt | None:
         """Pseudo-transient continuation on a coarse grid, Newton on the full one; or None."""
         settings, model = problem.solver, self.model
         N = settings.coarse_grid_points
         grid = np.linspace(disc.grid[0], disc.grid[-1], N)
-        coarse = Discretization(model, grid, fixed_mask(problem, model, N), settings.penalty)
-        X = initial_curve(problem, model, grid)
+        coarse = Discretization(model, grid, fixed_mask(problem, model, N), settings.penalty,
+                                disc.terms)
+        X = _resampled(X0, disc.grid, grid)
         history = [(0.0, coarse.action(X))]
         self.snapshot_on(disc, 0.0, history[0][1], X)
 
@@ -282,8 +307,7 @@ class _Run:
         """A snapshot of a coarse curve, interpolated onto the full grid for display."""
         if self.on_snapshot is not None:
             grid = np.linspace(disc.grid[0], disc.grid[-1], len(X))
-            fine = np.column_stack([np.interp(disc.grid, grid, X[:, i]) for i in range(disc.n)])
-            self.snapshot(disc, s, action, fine)
+            self.snapshot(disc, s, action, _resampled(X, grid, disc.grid))
 
     def full_flow(self, problem: Problem, disc: Discretization, X0: np.ndarray) -> _Attempt:
         """The heat flow on the full grid by scipy's stiff integrator, then the polish."""
@@ -316,6 +340,7 @@ class _Run:
         flow, model, settings = attempt.flow, self.model, self.problem.solver
         system = self.problem.system
         stats = {
+            **attempt.extra,
             's_final': flow.s_final,
             'steps': flow.steps,
             'rhs_evaluations': flow.rhs_evaluations,
@@ -335,6 +360,40 @@ class _Run:
             curve_names=model.names, stats=stats,
             solve_seconds=time.monotonic() - t_start, **fields)
 
+    def tighten(self, disc: Discretization, X: np.ndarray, on_stage) -> Tightened:
+        """The stages of :func:`stages.tighten` for this plan's goal, limits and bounds."""
+        problem = self.problem
+        return tighten(disc, X, np.array(problem.goal), ~np.array(problem.goal_free),
+                       problem.solver, lambda N: fixed_mask(problem, self.model, N),
+                       self.check, self.limits_penalty, self.resolve, on_stage,
+                       problem.control_bounds)
+
+    def keep_clear_stages(self, attempt: _Attempt, out: Tightened, on_stage) -> Tightened:
+        """Raise the obstacle, bound or dynamics weights while :meth:`KeepClear.raises` asks,
+        each raise resolved from the last steady state and tightened again."""
+        kc, log_ = self.keep_clear, attempt.extra.setdefault('constraint_stages', [])
+        for _ in range(CONSTRAINT_STAGES):
+            if out.extraction is None:
+                break
+            raise_penalty, *raise_weights = kc.raises(out.disc, out.curve, out.extraction)
+            log_.append({'penalty': _penalty_of(out.disc), 'obstacle_weight': self.weights[0],
+                         'bound_weight': self.weights[1],
+                         **kc.measure(out.disc, out.curve, out.extraction)})
+            if not (raise_penalty or any(raise_weights)):
+                break
+            self.weights = tuple(min(w * STAGE_FACTOR, MAX_WEIGHT) if up else w
+                                 for w, up in zip(self.weights, raise_weights))
+            disc = out.disc.copy()
+            disc.terms = self.terms()
+            if raise_penalty:
+                disc.d[: self.model.n_penalised] = min(_penalty_of(disc) * STAGE_FACTOR,
+                                                       MAX_WEIGHT)
+            X, _, converged = self.resolve(disc, out.curve)
+            if not converged:
+                break
+            out = self.tighten(disc, X, on_stage)
+        return out
+
     def finish(self, attempt: _Attempt, restarted: str, t_start: float) -> PlanResult:
         """Tighten a settled attempt until the integrated path meets the tolerance (S4)."""
         flow, problem, model = attempt.flow, self.problem, self.model
@@ -343,7 +402,6 @@ class _Run:
         if status < 0 or status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
             return self.result(attempt, status, flow.message + restarted, t_start)
         check_invertible(model, flow.curve, attempt.disc.grid, 'final')
-        held = ~np.array(problem.goal_free)
 
         def on_stage(stage: Stage, disc: Discretization, X: np.ndarray) -> None:
             attempt.stages.append(stage)
@@ -351,9 +409,9 @@ class _Run:
                 self.snapshot(disc, flow.s_final, disc.action(X), X, len(attempt.stages) - 1)
 
         try:
-            out = tighten(attempt.disc, flow.curve, np.array(problem.goal), held, settings,
-                          lambda N: fixed_mask(problem, model, N), self.check,
-                          self.limits_penalty, self.resolve, on_stage)
+            out = self.tighten(attempt.disc, flow.curve, on_stage)
+            if self.keep_clear is not None:
+                out = self.keep_clear_stages(attempt, out, on_stage)
         except _Stopped as stop:
             return self.result(attempt, stop.status, stop.message, t_start)
         message = flow.message + restarted + _stages_note(attempt.stages)
@@ -365,17 +423,23 @@ class _Run:
                 'leave their domain along the extracted control): try a shorter '
                 'terminal_time, another goal or an initial_curve that stays in the domain'),
                 t_start, **curve)
-        ex = out.extraction
-        if not out.met:
+        ex, met = out.extraction, out.met
+        if self.keep_clear is not None:
+            attempt.extra.update(self.keep_clear.measure(out.disc, out.curve, ex))
+        if not met:
             status = PlanStatus.ENDPOINT_MISSED
             message = (f'{message}; the integrated path misses the goal by '
                        f'{out.endpoint_error:.3g} (tolerance {settings.tolerance:g}), stopped by '
                        f'{out.why_stopped}: {_miss_hint(problem)}')
+        elif (self.keep_clear is not None
+              and not self.keep_clear.keeps_clear(attempt.extra.get('clearance'))):
+            status, met = PlanStatus.ENDPOINT_MISSED, False
+            message = f'{message}; {self.keep_clear.hit_message(attempt.extra)}'
         elif status == PlanStatus.MAX_S_REACHED and len(attempt.stages) > 1:
             status = PlanStatus.CONVERGED  # the stages' polish found the steady state
         check_invertible(model, out.curve, out.disc.grid, 'final')
         return self.result(
-            attempt, status, message, t_start, out.met, terminal_time=ex.terminal_time,
+            attempt, status, message, t_start, met, terminal_time=ex.terminal_time,
             energy=ex.energy, endpoint_error=out.endpoint_error, time=ex.time, states=ex.states,
             controls=ex.controls, **curve)
 
@@ -386,6 +450,10 @@ class _Stopped(Exception):
     def __init__(self, status: PlanStatus, message: str):
         super().__init__(message)
         self.status, self.message = status, message
+
+
+def _penalty_of(disc: Discretization) -> float:
+    return float(disc.d[0]) if disc.model.n_penalised else 1.0
 
 
 def _stages_note(stages: list) -> str:

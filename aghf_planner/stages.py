@@ -85,7 +85,7 @@ def refine_grid(disc: Discretization, X: np.ndarray, N: int,
     grid = np.linspace(disc.grid[0], disc.grid[-1], N)
     X_new = np.column_stack([np.interp(grid, disc.grid, X[:, i]) for i in range(disc.n)])
     X_new[0], X_new[-1] = X[0], X[-1]
-    new = Discretization(disc.model, grid, fixed_mask(N), _penalty(disc))
+    new = Discretization(disc.model, grid, fixed_mask(N), _penalty(disc), disc.terms)
     new.d = disc.d.copy()
     mid_old = (disc.grid[:-1] + disc.grid[1:]) / 2
     mid_new = (grid[:-1] + grid[1:]) / 2
@@ -105,20 +105,21 @@ def tighten(
     max_penalty: float,
     resolve: Callable[[Discretization, np.ndarray], tuple[np.ndarray, int, bool]],
     on_stage: Callable[[Stage, Discretization, np.ndarray], None] | None = None,
+    bounds: np.ndarray | None = None,
 ) -> Tightened:
     """Stages until the integrated path meets ``settings.tolerance`` on the held goal entries.
 
     Bounded by ``settings.max_stages``, ``settings.max_grid_points``, ``max_penalty`` and the
     caller's ``check`` (cancellation, time limit). ``resolve(disc, X)`` finds the steady state of
     the tightened problem from the last one: ``(curve, iterations, converged)``. ``on_stage`` sees
-    every stage's result.
+    every stage's result. ``bounds`` (m x 2) clip the extracted controls.
     """
     stages: list[Stage] = []
     kind, its, last_defect = 'flow', 0, np.inf
     t0 = time.monotonic()
     while True:
         try:
-            ex = extract(disc, X, settings.substeps)
+            ex = extract(disc, X, settings.substeps, bounds)
         except PathDiverged as exc:
             return Tightened(disc, X, None, np.inf, tuple(stages), False, exc.time)
         err = endpoint_error(ex, goal, held)
@@ -145,7 +146,7 @@ def tighten(
             last_defect = defect
         else:
             corrected = correct_controls(disc.model.dynamics, ex, goal, held,
-                                         settings.tolerance, settings.substeps)
+                                         settings.tolerance, settings.substeps, bounds)
             if corrected is not None:
                 err = endpoint_error(corrected, goal, held)
                 stages.append(Stage('shooting', _penalty(disc), disc.N, err, defect, 0,
@@ -190,11 +191,13 @@ SHOOTING_STEP = 1e-6
 
 
 def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarray,
-                     tolerance: float, substeps: int) -> Extraction | None:
+                     tolerance: float, substeps: int, bounds: np.ndarray | None = None
+                     ) -> Extraction | None:
     """The returned controls nudged so that the integrated path meets the goal: Newton on the
     endpoint (single shooting), the nudge of least size in a smooth basis of ``n`` Legendre
     polynomials per control. For a miss that is discretisation error (small, smooth); None when
-    it does not meet ``tolerance`` in a few iterations.
+    it does not meet ``tolerance`` in a few iterations. With ``bounds`` the nudged controls are
+    clipped to them.
     """
     time, controls = ex.time, ex.controls.copy()
     n = len(goal)
@@ -217,6 +220,8 @@ def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarra
                                                   substeps)[-1] - end)[held] / scale
         alpha = np.linalg.lstsq(S, -miss, rcond=None)[0].reshape(m, n)
         controls = controls + basis @ alpha.T
+        if bounds is not None:
+            controls = np.clip(controls, bounds[:, 0], bounds[:, 1])
         try:
             states = integrate_path(dynamics, ex.states[0], time, controls, substeps)
         except PathDiverged:
