@@ -186,7 +186,8 @@ def _enforce_next(disc: Discretization, X: np.ndarray, ex: Extraction, goal: np.
     return not by_slip < by_grid
 
 
-SHOOTING_ITERATIONS = 3
+SHOOTING_ITERATIONS = 4
+SHOOTING_HALVINGS = 6
 SHOOTING_STEP = 1e-6
 
 
@@ -194,46 +195,57 @@ def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarra
                      tolerance: float, substeps: int, bounds: np.ndarray | None = None
                      ) -> Extraction | None:
     """The returned controls nudged so that the integrated path meets the goal: Newton on the
-    endpoint (single shooting), the nudge of least size in a smooth basis of ``n`` Legendre
-    polynomials per control. For a miss that is discretisation error (small, smooth); None when
-    it does not meet ``tolerance`` in a few iterations. With ``bounds`` the nudged controls are
-    clipped to them.
+    endpoint (single shooting), each step the least nudge in a smooth basis (``2n + 2``
+    Legendre polynomials per control, more than the ``n`` conditions, so the minimum-norm
+    step stays small where the endpoint is insensitive), halved until the miss shrinks. For a
+    miss that is discretisation error (small, smooth); None when it does not meet
+    ``tolerance`` in a few iterations. With ``bounds`` the nudged controls are clipped to them.
     """
-    time, controls = ex.time, ex.controls.copy()
-    n = len(goal)
+    time, controls = ex.time, ex.controls
     T = time[-1] - time[0]
-    r = 2 * (time - time[0]) / T - 1
-    basis = np.polynomial.legendre.legvander(r, n - 1)  # (K, n)
-    m = controls.shape[1]
-    end = ex.states[-1]
+    basis = np.polynomial.legendre.legvander(2 * (time - time[0]) / T - 1, 2 * len(goal) + 1)
+    m, k = controls.shape[1], basis.shape[1]
+    states = ex.states
+
+    def run(trial: np.ndarray) -> np.ndarray:
+        if bounds is not None:
+            trial = np.clip(trial, bounds[:, 0], bounds[:, 1])
+        return integrate_path(dynamics, ex.states[0], time, trial, substeps)
+
+    def miss_of(states: np.ndarray) -> float:
+        return float(np.max(np.abs(states[-1] - goal)[held], initial=0.0))
+
+    miss = miss_of(states)
     for _ in range(SHOOTING_ITERATIONS):
-        miss = (end - goal)[held]
-        if np.max(np.abs(miss), initial=0.0) <= 0.5 * tolerance:
+        if miss <= 0.5 * tolerance:
             break
         scale = SHOOTING_STEP * max(1.0, float(np.max(np.abs(controls))))
-        S = np.empty((int(held.sum()), m * n))
+        S = np.empty((int(held.sum()), m * k))
         for j in range(m):
-            for k in range(n):
+            for i in range(k):
                 trial = controls.copy()
-                trial[:, j] += scale * basis[:, k]
-                S[:, j * n + k] = (integrate_path(dynamics, ex.states[0], time, trial,
-                                                  substeps)[-1] - end)[held] / scale
-        alpha = np.linalg.lstsq(S, -miss, rcond=None)[0].reshape(m, n)
-        controls = controls + basis @ alpha.T
-        if bounds is not None:
-            controls = np.clip(controls, bounds[:, 0], bounds[:, 1])
-        try:
-            states = integrate_path(dynamics, ex.states[0], time, controls, substeps)
-        except PathDiverged:
+                trial[:, j] += scale * basis[:, i]
+                S[:, j * k + i] = (run(trial)[-1] - states[-1])[held] / scale
+        alpha = np.linalg.lstsq(S, -(states[-1] - goal)[held], rcond=None)[0].reshape(m, k)
+        step = basis @ alpha.T
+        for _ in range(SHOOTING_HALVINGS):
+            try:
+                trial_states = run(controls + step)
+            except PathDiverged:
+                trial_states = None
+            if trial_states is not None and miss_of(trial_states) < miss:
+                controls, states = controls + step, trial_states
+                miss = miss_of(states)
+                break
+            step = step / 2
+        else:
             return None
-        end = states[-1]
-    else:
-        if np.max(np.abs(end - goal)[held], initial=0.0) > tolerance:
-            return None
-    if np.max(np.abs(end - goal)[held], initial=0.0) > tolerance:
+    if miss > tolerance:
         return None
-    if end is ex.states[-1]:
+    if states is ex.states:
         return ex
+    if bounds is not None:
+        controls = np.clip(controls, bounds[:, 0], bounds[:, 1])
     dt = np.diff(time)[:, None]
     u0, u1 = controls[:-1], controls[1:]
     energy = float(np.sum(dt * (u0**2 + u0 * u1 + u1**2)) / 3)  # exact for linear segments
