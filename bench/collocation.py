@@ -53,7 +53,8 @@ IPOPT_OPTIONS = {
     'print_time': False,
     'ipopt.sb': 'yes',
     'ipopt.tol': 1e-8,
-    'ipopt.max_iter': 3000,
+    'ipopt.max_iter': 1000,
+    'ipopt.max_cpu_time': 60.0,
 }
 CONTROL_MODES = ('constant', 'linear')
 CONSTRAINT_KEYS = ('obstacles', 'control_bounds')

@@ -4,11 +4,13 @@ current planner's answers next to them.
     python bench/make_references.py                    # -> test/data/problems/references.json
     python bench/make_references.py --current-planner  # -> test/data/problems/current_planner.json
     python bench/make_references.py --only chain_3 cartpole_swing   # a subset, merged in
+    python bench/make_references.py --compare-only     # planner file against new references
 
 Each problem is solved by bench/collocation.py (CasADi + IPOPT, degree-3 Legendre collocation,
 piecewise-linear controls, straight-line guess) at 100 and at 200 intervals; the finer solve is the
 reference, the difference of the two E's the collocation error estimate. Free-T problems are also
-solved from guesses 0.5x to 8x the T found, to show whether the optimum depends on the guess.
+solved from guesses 0.5x to 8x the T found (once per family of files that differ only in
+the guess), to show whether the optimum depends on the guess.
 Linear problems (integrator chains, drag, gravity) and the bounded double integrator are checked
 against their closed-form optima. The planner pass runs ``aghf_planner.plan(problem,
 penalty=1e5, grid_points=400)`` and re-integrates its controls independently (solve_ivp).
@@ -28,7 +30,6 @@ from typing import Any
 import numpy as np
 import sympy
 from scipy.integrate import quad, solve_ivp
-from scipy.linalg import expm
 from scipy.optimize import brentq, minimize_scalar
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -42,6 +43,7 @@ from bench.collocation import (  # noqa: E402
     Constraints,
     load_reference_problem,
     numpy_vector_field,
+    result_guess,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,6 +55,7 @@ GUESS_FACTORS = (0.5, 1.0, 2.0, 4.0, 8.0)
 AGREE_RTOL = 1e-4  # two solves find the same optimum when their E agree to this
 PLANNER_SETTINGS = {'penalty': 1e5, 'grid_points': 400}
 PLANNER_TIMEOUT = 300.0
+_GUESS_SWEEPS: dict[tuple, list[dict[str, Any]]] = {}  # one sweep per free-T problem family
 
 
 def problem_files() -> list[Path]:
@@ -98,29 +101,23 @@ def linear_model(problem: ap.Problem) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def linear_energy(model, x0: np.ndarray, x1: np.ndarray, T: float) -> float:
-    """Minimum of int |u|^2 from x0 to x1 in time T: d^T W(T)^-1 d (controllability Gramian)."""
+    """Minimum of int |u|^2 from x0 to x1 in time T: d^T W(T)^-1 d (controllability Gramian).
+
+    W' = A W + W A^T + B B^T, z' = A z + b from zero, integrated together (no growing
+    exponentials, so long horizons of damped systems stay accurate); d = x1 - e^{AT} x0 - z(T).
+    """
     A, b, B = model
     n = len(x0)
-    # Van Loan: exp([[-A, B B^T], [0, A^T]] T) holds e^{A^T T} and the Gramian.
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -A
-    M[:n, n:] = B @ B.T
-    M[n:, n:] = A.T
-    E = expm(M * T)
-    eAT = E[n:, n:].T
-    gramian = eAT @ E[:n, n:]
-    drift_part = _drift_integral(A, b, T)
-    d = x1 - eAT @ x0 - drift_part
-    return float(d @ np.linalg.solve(gramian, d))
 
+    def rhs(_t: float, y: np.ndarray) -> np.ndarray:
+        W, x, z = y[:n * n].reshape(n, n), y[n * n:n * n + n], y[n * n + n:]
+        return np.concatenate([(A @ W + W @ A.T + B @ B.T).ravel(), A @ x, A @ z + b])
 
-def _drift_integral(A: np.ndarray, b: np.ndarray, T: float) -> np.ndarray:
-    """int_0^T e^{A s} b ds, from the exponential of the augmented matrix [[A, b], [0, 0]]."""
-    n = len(b)
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = A
-    M[:n, n] = b
-    return expm(M * T)[:n, n]
+    y0 = np.concatenate([np.zeros(n * n), x0, np.zeros(n)])
+    y = solve_ivp(rhs, (0.0, T), y0, method='DOP853', rtol=1e-12, atol=1e-14).y[:, -1]
+    W, free_motion = y[:n * n].reshape(n, n), y[n * n:n * n + n] + y[n * n + n:]
+    d = x1 - free_motion
+    return float(d @ np.linalg.solve(W, d))
 
 
 def bounded_double_integrator_energy(distance: float, T: float, bound: float) -> float:
@@ -157,9 +154,9 @@ def analytic_reference(problem: ap.Problem, constraints: Constraints) -> dict[st
                 'energy': bounded_double_integrator_energy(x1[0] - x0[0],
                                                            problem.terminal_time, hi)}
     if problem.free_terminal_time:
-        found = minimize_scalar(lambda T: linear_energy(model, x0, x1, T),
-                                bracket=(0.3 * problem.terminal_time, problem.terminal_time),
-                                tol=1e-12)
+        t_g = problem.terminal_time
+        found = minimize_scalar(lambda T: linear_energy(model, x0, x1, T), method='bounded',
+                                bounds=(t_g / 20, t_g * 20), options={'xatol': 1e-12})
         return {'method': 'Gramian d^T W(T)^-1 d, minimised over T', 'terminal_time':
                 float(found.x), 'energy': float(found.fun)}
     return {'method': 'Gramian d^T W(T)^-1 d', 'terminal_time': problem.terminal_time,
@@ -192,6 +189,16 @@ def reference_entry(path: Path) -> dict[str, Any]:
     coarse = CollocationNLP(problem, constraints, intervals=COARSE).solve()
     fine_nlp = CollocationNLP(problem, constraints, intervals=FINE)
     fine = fine_nlp.solve()
+    if problem.free_terminal_time and coarse.success and not coarse.time_at_bound:
+        # The fine reference continues the coarse optimum (same branch); the fine solve from
+        # the file's own guess is kept beside it, since a far guess may leave the branch.
+        own = fine
+        fine = fine_nlp.solve(terminal_time=coarse.terminal_time, guess=result_guess(coarse))
+        entry['fine_from_own_guess'] = summary(own)
+        if not own.success or relative(own.energy, fine.energy) > AGREE_RTOL:
+            notes.append("the 200-interval solve from the file's own guess finds another "
+                         'point (see fine_from_own_guess); the reference continues the '
+                         '100-interval optimum')
     entry['reference'] = summary(fine)
     entry['coarse'] = summary(coarse)
     entry['collocation_error'] = {
@@ -207,14 +214,19 @@ def reference_entry(path: Path) -> dict[str, Any]:
     if fine.time_at_bound:
         notes.append('free T ended on its bound: no interior optimum from this guess')
     if problem.free_terminal_time:
-        runs = []
-        for factor in GUESS_FACTORS:
-            t_g = factor * fine.terminal_time
-            r = fine_nlp.solve(terminal_time=t_g)
-            runs.append({'factor': factor, 'terminal_time_guess': t_g,
-                         'terminal_time': r.terminal_time, 'energy': r.energy,
-                         'status': r.status, 'time_at_bound': r.time_at_bound})
-        entry['guesses'] = runs
+        family = (problem.system, problem.start, problem.goal, problem.start_free,
+                  problem.goal_free, constraints)
+        if family not in _GUESS_SWEEPS:
+            runs = []
+            for factor in GUESS_FACTORS:
+                t_g = factor * fine.terminal_time
+                r = fine_nlp.solve(terminal_time=t_g)
+                runs.append({'factor': factor, 'terminal_time_guess': t_g,
+                             'terminal_time': r.terminal_time, 'energy': r.energy,
+                             'status': r.status, 'iterations': r.iterations,
+                             'time_at_bound': r.time_at_bound})
+            _GUESS_SWEEPS[family] = runs
+        runs = entry['guesses'] = _GUESS_SWEEPS[family]
         entry['guesses_agree'] = all(
             r['status'] == 'Solve_Succeeded' and relative(r['energy'], fine.energy) < AGREE_RTOL
             for r in runs)
@@ -248,8 +260,8 @@ def independent_endpoint(problem: ap.Problem, result) -> tuple[list[float], floa
     return state.tolist(), error
 
 
-def planner_entry(path: Path, reference: dict[str, Any] | None) -> dict[str, Any]:
-    """The current planner's answer (penalty 1e5, 400 grid points) against the reference."""
+def planner_entry(path: Path) -> dict[str, Any]:
+    """The current planner's answer (penalty 1e5, 400 grid points), re-integrated independently."""
     problem, constraints = load_reference_problem(path)
     t0 = time.perf_counter()
     result = ap.plan(problem, timeout=PLANNER_TIMEOUT, **PLANNER_SETTINGS)
@@ -268,15 +280,25 @@ def planner_entry(path: Path, reference: dict[str, Any] | None) -> dict[str, Any
         'endpoint_error': result.endpoint_error, 'independent_endpoint_error': error,
         'final_state': final,
     })
-    if reference is not None and math.isfinite(result.energy):
-        ref = reference['reference']
-        entry['energy_relative_to_reference'] = (result.energy - ref['energy']) / ref['energy']
-        entry['terminal_time_relative_to_reference'] = (
-            (result.terminal_time - ref['terminal_time']) / ref['terminal_time'])
-        entry['within_1_percent'] = bool(
-            abs(entry['energy_relative_to_reference']) <= 0.01 and error <= 0.01
-            and result.success)
     return entry
+
+
+def compare(entry: dict[str, Any], reference: dict[str, Any] | None) -> dict[str, Any]:
+    """A planner entry with its relative E and T against the reference, and the 1 % verdict."""
+    if reference is None or not math.isfinite(entry.get('energy', math.nan)):
+        return entry
+    ref = reference['reference']
+    d_energy = (entry['energy'] - ref['energy']) / ref['energy']
+    return {
+        **entry,
+        'reference_energy': ref['energy'],
+        'reference_terminal_time': ref['terminal_time'],
+        'energy_relative_to_reference': d_energy,
+        'terminal_time_relative_to_reference':
+            (entry['terminal_time'] - ref['terminal_time']) / ref['terminal_time'],
+        'within_1_percent': bool(entry['success'] and abs(d_energy) <= 0.01
+                                 and entry['independent_endpoint_error'] <= 0.01),
+    }
 
 
 def write(path: Path, key: str, entries: dict[str, Any], meta: dict[str, Any]) -> None:
@@ -292,7 +314,15 @@ def main() -> None:
     parser.add_argument('--only', nargs='*', help='problem names (file stems) to run')
     parser.add_argument('--current-planner', action='store_true',
                         help='run the current planner instead and write current_planner.json')
+    parser.add_argument('--compare-only', action='store_true',
+                        help='recompute current_planner.json against references.json, no plans')
     args = parser.parse_args()
+    if args.compare_only:
+        refs = json.loads(REFERENCES.read_text())['problems']
+        data = json.loads(CURRENT_PLANNER.read_text())
+        entries = {k: compare(e, refs.get(k)) for k, e in data['problems'].items()}
+        write(CURRENT_PLANNER, 'problems', entries, data['meta'])
+        return
     files = [p for p in problem_files() if not args.only or p.stem in args.only]
     import casadi
 
@@ -302,17 +332,16 @@ def main() -> None:
         'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
     }
     if args.current_planner:
-        refs = json.loads(REFERENCES.read_text())['problems'] if REFERENCES.exists() else {}
         meta.update({'planner_settings': PLANNER_SETTINGS,
                      'within_1_percent': 'success, |E / E_ref - 1| <= 1 %, independent '
                                          'endpoint error <= 0.01'})
         entries = {}
         for path in files:
-            entries[path.stem] = planner_entry(path, refs.get(path.stem))
-            e = entries[path.stem]
-            print(f"{path.stem}: {e['status']} E={e.get('energy')} "
-                  f"dE={e.get('energy_relative_to_reference')} "
+            e = entries[path.stem] = planner_entry(path)
+            print(f"{path.stem}: {e['status']} T={e.get('terminal_time')} E={e.get('energy')} "
                   f"err={e.get('independent_endpoint_error')} {e['seconds']:.1f} s", flush=True)
+        refs = json.loads(REFERENCES.read_text())['problems'] if REFERENCES.exists() else {}
+        entries = {k: compare(e, refs.get(k)) for k, e in entries.items()}
         write(CURRENT_PLANNER, 'problems', entries, meta)
         return
     meta.update({'casadi': casadi.__version__, 'degree': 3, 'collocation': 'legendre',
