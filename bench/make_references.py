@@ -232,6 +232,12 @@ def reference_entry(path: Path) -> dict[str, Any]:
             for r in runs)
         if not entry['guesses_agree']:
             notes.append('collocation from some T guesses finds another optimum (see guesses)')
+    if constraints.obstacles or constraints.control_bounds is not None:
+        free = CollocationNLP(problem, intervals=FINE).solve()  # the constraints' effect
+        entry['unconstrained'] = {'terminal_time': free.terminal_time, 'energy': free.energy,
+                                  'status': free.status}
+        if relative(free.energy, fine.energy) < 1e-3:
+            notes.append('the constraints are not active: E equals the unconstrained E')
     analytic = analytic_reference(problem, constraints)
     if analytic is not None:
         analytic['relative_error_of_reference'] = relative(fine.energy, analytic['energy'])
