@@ -1,5 +1,6 @@
 """MCAP recordings of the flow: a real recorded plan read back by rosbags and by mcap_ros2,
-the ros2 profile's schemas and QoS metadata, a recording cut by SIGKILL, and the CLI's files."""
+the ros2 profile's schemas and QoS metadata, the numpy Path encoder against rosbags', a
+recording cut by SIGKILL, a failed write, and the CLI's files."""
 
 import io
 import os
@@ -19,16 +20,18 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from aghf_planner import EXAMPLES, load_problem, plan
-from aghf_planner import recording as rec_mod
+from aghf_planner import EXAMPLES, Snapshot, load_problem, plan
 from aghf_planner.recording import (
     FLUSH_PERIOD,
     LOG_STEP_NS,
     TOPICS,
     FlowRecorder,
+    RecordingError,
     message_definition,
     recording_path,
+    schemas,
 )
+from aghf_planner.recording.encode import encode_path, pose_arrays
 from aghf_planner.replay import read_recording
 
 PLAN = [sys.executable, '-m', 'aghf_planner.cli']
@@ -154,6 +157,7 @@ def test_ros2_profile_schemas_and_qos(recorded):
         schema = summary.schemas[ch.schema_id]
         assert ch.message_encoding == 'cdr'
         assert schema.encoding == 'ros2msg' and schema.name == msgtype
+        assert schema.data.decode() == message_definition(msgtype)
         profiles = yaml.safe_load(ch.metadata['offered_qos_profiles'])
         assert isinstance(profiles, list) and len(profiles) == 1
         qos = profiles[0]
@@ -164,8 +168,11 @@ def test_ros2_profile_schemas_and_qos(recorded):
             assert set(qos[key]) == {'sec', 'nsec'}
     assert topics['/aghf/problem'].metadata['offered_qos_profiles'].count('transient_local')
     snapshot_schema = summary.schemas[topics['/aghf/snapshot'].schema_id].data.decode()
-    assert snapshot_schema.startswith(
-        (rec_mod.SOURCE_MSG_DIR / 'FlowSnapshot.msg').read_text().rstrip('\n'))
+    # The embedded schema declares the fields of our .msg file, then its dependencies.
+    name = 'aghf_interfaces/msg/FlowSnapshot'
+    source = (schemas.SOURCE_MSG_DIR / 'FlowSnapshot.msg').read_text()
+    assert (get_types_from_msg(snapshot_schema, name)[name]
+            == get_types_from_msg(source, name)[name])
     assert '\n' + '=' * 80 + '\nMSG: std_msgs/Header\n' in snapshot_schema
     assert '\nMSG: builtin_interfaces/Time\n' in snapshot_schema
     # rosbags parses the same metadata into full profiles (it refuses partial ones).
@@ -177,45 +184,51 @@ def test_ros2_profile_schemas_and_qos(recorded):
             assert qos.liveliness.name == 'AUTOMATIC'
 
 
-def test_numpy_encoders_match_mcap_ros2(recorded):
-    """The recorder's fast CDR encoders give mcap_ros2's bytes (odd frame_id lengths too)."""
-    _, result, seen = recorded
-    snap = seen[len(seen) // 2]
+def rosbags_path(typestore, stamp_ns, frame_id, offsets, poses):
+    """The reference: a nav_msgs/msg/Path built field by field as rosbags' message classes."""
+    t = typestore.types
+    header = t['std_msgs/msg/Header']
+    time_ = t['builtin_interfaces/msg/Time']
+
+    def stamped(ns):
+        return header(stamp=time_(sec=ns // 10**9, nanosec=ns % 10**9), frame_id=frame_id)
+
+    return t['nav_msgs/msg/Path'](header=stamped(stamp_ns), poses=[
+        t['geometry_msgs/msg/PoseStamped'](
+            header=stamped(stamp_ns + int(dt)),
+            pose=t['geometry_msgs/msg/Pose'](
+                position=t['geometry_msgs/msg/Point'](x=p[0], y=p[1], z=p[2]),
+                orientation=t['geometry_msgs/msg/Quaternion'](x=p[3], y=p[4], z=p[5], w=p[6])))
+        for dt, p in zip(offsets, poses, strict=True)])
+
+
+@pytest.mark.parametrize('frame', ['map', 'base_link', '', 'odom_7', 'ab'])
+@pytest.mark.parametrize('points', [0, 1, 2, 3, 100])
+def test_numpy_path_encoder_gives_rosbags_bytes(recorded, frame, points):
+    """encode_path writes exactly what rosbags' serializer writes (every frame_id length mod 8,
+    empty, one and many poses, negative and non-integral stamps)."""
+    snap = recorded[2][len(recorded[2]) // 2]
     index = {'x': 0, 'y': 1, 'yaw': 2}
-    off, poses = rec_mod._pose_arrays(snap.time, snap.states, index)
-    for frame in ('map', 'base_link', ''):
-        slow = rec_mod._schema('nav_msgs/msg/Path')[1]
-        assert (rec_mod.encode_path(123 * 10**9 + 5, frame, off, poses)
-                == slow(rec_mod._path_dict(123 * 10**9 + 5, frame, off, poses)))
-        args = (7, frame, snap.s, snap.action, ('x', 'y', 'theta'), snap.time, snap.states,
-                snap.terminal_time)
-        slow = rec_mod._schema('aghf_interfaces/msg/FlowSnapshot')[1]
-        assert rec_mod.encode_flow_snapshot(*args) == slow(rec_mod._snapshot_dict(*args))
-        args = (9, frame, ('u',), ('x', 'y', 'theta'), result.terminal_time, result.energy,
-                result.time, result.controls, result.states)
-        slow = rec_mod._schema('aghf_interfaces/msg/ControlTrajectory')[1]
-        assert (rec_mod.encode_control_trajectory(*args)
-                == slow(rec_mod._trajectory_dict(*args)))
+    times = np.linspace(-0.5, 1.25, 100)[:points] if points else np.zeros(0)
+    offsets, poses = pose_arrays(times, snap.states[:points], index)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    stamp = 1_765_000_000 * 10**9 + 123_456_789
+    reference = typestore.serialize_cdr(rosbags_path(typestore, stamp, frame, offsets, poses),
+                                        'nav_msgs/msg/Path')
+    assert encode_path(stamp, frame, offsets, poses) == bytes(reference)
 
 
-def test_schemas_without_installed_msg_files(monkeypatch):
-    """With no share folder, the vendored standard types and our source tree's .msg files give
-    definitions that encode exactly as the installed ones."""
-    from mcap_ros2._dynamic import serialize_dynamic
-
-    installed = {t: message_definition(t) for t in
-                 ('nav_msgs/msg/Path', 'aghf_interfaces/msg/FlowSnapshot',
-                  'aghf_interfaces/msg/ControlTrajectory', 'std_msgs/msg/String')}
-    monkeypatch.setattr(rec_mod, '_share_dirs', lambda: [])
-    off, poses = rec_mod._pose_arrays(np.array([0.0, 0.5]), np.array([[1.0, 2, 3], [4, 5, 6]]),
-                                      {'x': 0, 'y': 1, 'yaw': 2})
-    msg = rec_mod._path_dict(10**9, 'map', off, poses)
-    for msgtype, text in installed.items():
-        fallback = message_definition(msgtype)
-        assert fallback.count('MSG: ') == text.count('MSG: ')
-        if msgtype == 'nav_msgs/msg/Path':
-            assert (serialize_dynamic(msgtype, fallback)[msgtype](msg)
-                    == serialize_dynamic(msgtype, text)[msgtype](msg))
+def test_own_types_from_the_source_tree_match_the_installed(monkeypatch, tmp_path):
+    """Without an installed aghf_interfaces, the source tree's .msg files give the same schemas
+    (what the node's installed message classes were generated from)."""
+    installed = schemas.msg_dir()
+    assert installed != schemas.SOURCE_MSG_DIR  # scripts/setup.sh installs aghf_interfaces
+    monkeypatch.setenv('AMENT_PREFIX_PATH', '')
+    monkeypatch.setattr(sys, 'prefix', str(tmp_path))
+    assert schemas.msg_dir() == schemas.SOURCE_MSG_DIR
+    for msgtype in ('aghf_interfaces/msg/FlowSnapshot', 'aghf_interfaces/msg/ControlTrajectory'):
+        assert (schemas.typestore(schemas.SOURCE_MSG_DIR).generate_msgdef(msgtype, ros_version=2)
+                == schemas.typestore(installed).generate_msgdef(msgtype, ros_version=2))
 
 
 def test_recording_path_and_open_errors(tmp_path):
@@ -245,8 +258,9 @@ def test_close_in_every_path(tmp_path):
     assert not got.truncated and len(got.snapshots) == 3 and got.summary is None
 
 
-def test_a_held_snapshot_reaches_the_file_while_the_flow_pauses(tmp_path):
-    """Snapshots in a burst are held, then written by the poller: readable before close."""
+def test_a_queued_snapshot_reaches_the_file_while_the_flow_pauses(tmp_path):
+    """Snapshots in a burst are queued, then written by the writer thread: readable before
+    close."""
     problem = load_problem('parallel_parking')
     snaps = []
     plan(problem, on_snapshot=snaps.append)
@@ -257,6 +271,26 @@ def test_a_held_snapshot_reaches_the_file_while_the_flow_pauses(tmp_path):
         time.sleep(FLUSH_PERIOD * 6)  # the flow pauses; the file is still open
         got = read_recording(path)
         assert got.truncated and len(got.snapshots) == 4
+
+
+def test_a_failed_write_is_raised_once_and_the_file_still_ends(tmp_path):
+    """A snapshot that cannot be encoded: the next call raises a RecordingError (an OSError),
+    later calls do not, and the file ends with the snapshots before it."""
+    problem = load_problem('parallel_parking')
+    snaps = []
+    plan(problem, on_snapshot=snaps.append)
+    bad = Snapshot(1.0, 2.0, np.zeros(3), np.array([['a', 'b', 'c']] * 3), 1.0)
+    path = tmp_path / 'failed.mcap'
+    rec = FlowRecorder(path, problem)
+    for snap in snaps[:2]:
+        rec.on_snapshot(snap)
+    rec.on_snapshot(bad)
+    with pytest.raises(RecordingError, match='recording failed'):
+        rec.close()
+    rec.close()
+    rec.on_snapshot(snaps[2])
+    got = read_recording(path)
+    assert not got.truncated and len(got.snapshots) == 2
 
 
 def test_sigkill_mid_plan_leaves_a_readable_file(tmp_path):

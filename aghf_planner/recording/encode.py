@@ -1,0 +1,135 @@
+"""CDR bytes of the recorded messages: rosbags' serialiser, and numpy for nav_msgs/Path.
+
+A curve's Path holds one PoseStamped per grid point (~100), which rosbags' serialiser walks in
+Python (0.24 ms a message); :func:`encode_path` writes the same bytes with numpy in 0.01 ms.
+test_recording checks it byte for byte against rosbags. Everything else goes through rosbags.
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..result import PlanResult, Snapshot
+from .schemas import typestore
+
+NS = 1_000_000_000
+CDR_LE = b'\x00\x01\x00\x00'  # encapsulation: plain CDR, little endian
+
+_TIME = struct.Struct('<iI')
+_U32 = struct.Struct('<I')
+
+
+def offsets_ns(times: np.ndarray) -> np.ndarray:
+    """Seconds (true time) to integer nanoseconds, non-finite values as 0."""
+    t = np.asarray(times, dtype=float)
+    if not np.isfinite(t).all():
+        t = np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0)
+    return np.rint(np.clip(t, -1e9, 1e9) * NS).astype(np.int64)
+
+
+def pose_arrays(times: np.ndarray, states: np.ndarray, index: Mapping[str, int]
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``(offsets ns (K,), poses (K, 7))`` of states (K, n) by the pose map: x, y, z, then the
+    quaternion (x, y, z, w) of the yaw; a state the map does not name is 0 (no yaw: identity)."""
+    states = np.asarray(states, dtype=float)
+    poses = np.zeros((len(states), 7))
+    for j, key in enumerate(('x', 'y', 'z')):
+        if key in index:
+            poses[:, j] = states[:, index[key]]
+    if 'yaw' in index:
+        half = 0.5 * states[:, index['yaw']]
+        poses[:, 5], poses[:, 6] = np.sin(half), np.cos(half)
+    else:
+        poses[:, 6] = 1.0
+    return offsets_ns(times), poses
+
+
+@functools.lru_cache(maxsize=16)
+def _pose_dtype(size: int) -> np.dtype:
+    """A PoseStamped that starts 8-aligned, with a frame_id of ``size`` bytes (NUL included)."""
+    body = 12 + size + (-(12 + size) % 8)
+    return np.dtype({'names': ['sec', 'nsec', 'len', 'frame', 'pose'],
+                     'formats': ['<i4', '<u4', '<u4', ('u1', (size,)), ('<f8', (7,))],
+                     'offsets': [0, 4, 8, 12, body], 'itemsize': body + 56})
+
+
+def encode_path(stamp_ns: int, frame_id: str, offsets: np.ndarray, poses: np.ndarray) -> bytes:
+    """A nav_msgs/msg/Path: pose ``i`` (x, y, z, qx, qy, qz, qw) stamped ``stamp_ns +
+    offsets[i]``, all in ``frame_id``.
+
+    CDR offsets count after the encapsulation header. The first PoseStamped starts 4-aligned
+    (after the count); its doubles are 8-aligned, so every later one starts 8-aligned: those
+    are one record array.
+    """
+    frame = frame_id.encode('utf-8') + b'\0'
+    head = _TIME.pack(*divmod(int(stamp_ns), NS)) + _U32.pack(len(frame)) + frame
+    head += bytes(-len(head) % 4) + _U32.pack(len(poses))
+    if not len(poses):
+        return CDR_LE + head
+    sec, nsec = np.divmod(int(stamp_ns) + np.asarray(offsets, dtype=np.int64), NS)
+    first = _TIME.pack(int(sec[0]), int(nsec[0])) + _U32.pack(len(frame)) + frame
+    first += bytes(-(len(head) + len(first)) % 8) + np.asarray(poses[0], '<f8').tobytes()
+    rest = np.zeros(len(poses) - 1, _pose_dtype(len(frame)))
+    rest['sec'], rest['nsec'], rest['len'] = sec[1:], nsec[1:], len(frame)
+    rest['frame'] = np.frombuffer(frame, np.uint8)
+    rest['pose'] = poses[1:]
+    return b''.join((CDR_LE, head, first, rest.tobytes()))
+
+
+# --- through rosbags -----------------------------------------------------------------------------
+
+def _types() -> Any:
+    return typestore().types
+
+
+def _serialize(msg: Any) -> bytes:
+    return bytes(typestore().serialize_cdr(msg, msg.__msgtype__))
+
+
+def _time(ns: int, name: str = 'builtin_interfaces/msg/Time') -> Any:
+    sec, nsec = divmod(int(ns), NS)
+    return _types()[name](sec=sec, nanosec=nsec)
+
+
+def _header(stamp_ns: int, frame_id: str) -> Any:
+    return _types()['std_msgs/msg/Header'](stamp=_time(stamp_ns), frame_id=frame_id)
+
+
+def _doubles(values: Any) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype='<f8').ravel()
+
+
+def encode_string(text: str) -> bytes:
+    """A std_msgs/msg/String."""
+    return _serialize(_types()['std_msgs/msg/String'](data=text))
+
+
+def encode_flow_snapshot(stamp_ns: int, frame_id: str, snapshot: Snapshot,
+                         state_names: Sequence[str]) -> bytes:
+    """An aghf_interfaces/msg/FlowSnapshot of ``snapshot`` (states row-major)."""
+    return _serialize(_types()['aghf_interfaces/msg/FlowSnapshot'](
+        header=_header(stamp_ns, frame_id), s=float(snapshot.s),
+        action_value=float(snapshot.action), state_names=list(state_names),
+        times=_doubles(snapshot.time), states=_doubles(snapshot.states),
+        terminal_time=float(snapshot.terminal_time)))
+
+
+def encode_control_trajectory(stamp_ns: int, frame_id: str, result: PlanResult) -> bytes:
+    """An aghf_interfaces/msg/ControlTrajectory of the plan: point ``k`` at ``result.time[k]``."""
+    types = _types()
+    point = types['aghf_interfaces/msg/ControlTrajectoryPoint']
+    K = len(result.time)
+    controls = np.asarray(result.controls, dtype=float).reshape(K, -1)
+    states = np.asarray(result.states, dtype=float).reshape(K, -1)
+    points = [point(time_from_start=_time(ns, 'builtin_interfaces/msg/Duration'),
+                    controls=_doubles(u), states=_doubles(x))
+              for ns, u, x in zip(offsets_ns(result.time), controls, states, strict=True)]
+    return _serialize(types['aghf_interfaces/msg/ControlTrajectory'](
+        header=_header(stamp_ns, frame_id), control_names=list(result.control_names),
+        state_names=list(result.state_names), terminal_time=float(result.terminal_time),
+        energy=float(result.energy), points=points))

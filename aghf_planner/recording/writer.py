@@ -1,0 +1,268 @@
+"""FlowRecorder: one plan's heat flow and result into an MCAP file (ros2 profile).
+
+The caller's thread only queues what it is handed (``on_snapshot`` returns at once); one writer
+thread per recorder takes the queue, encodes, adds to the open LZ4 chunk and flushes the chunk
+to the file once the last flush is ``FLUSH_PERIOD`` old (or the queue is idle that long).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import queue
+import re
+import threading
+import time
+import uuid
+from collections.abc import Mapping
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import yaml
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from ..result import PlanResult, Snapshot
+from . import encode
+from .schemas import message_definition
+
+if TYPE_CHECKING:  # the problem module pulls in sympy; the recorder needs only its attributes
+    from ..problem import Problem
+
+PROFILE = 'ros2'
+LOG_STEP_NS = 100_000_000  # 0.1 s of log time per snapshot
+CHUNK_SIZE = 64 * 1024  # an upper bound: a flush ends the chunk sooner
+FLUSH_PERIOD = 0.05  # seconds: what was queued reaches the file this long after the last flush
+FORMAT_VERSION = 1
+
+#: topic -> (message type, durability, depth)
+TOPICS: dict[str, tuple[str, str, int]] = {
+    '/aghf/problem': ('std_msgs/msg/String', 'transient_local', 1),
+    '/aghf/curve': ('nav_msgs/msg/Path', 'volatile', 10),
+    '/aghf/snapshot': ('aghf_interfaces/msg/FlowSnapshot', 'volatile', 10),
+    '/aghf/plan/path': ('nav_msgs/msg/Path', 'transient_local', 1),
+    '/aghf/plan/controls': ('aghf_interfaces/msg/ControlTrajectory', 'transient_local', 1),
+    '/aghf/plan/summary': ('std_msgs/msg/String', 'transient_local', 1),
+}
+
+# Infinite durations as rmw (and so rosbag2) writes them: RMW_DURATION_INFINITE.
+_INFINITE = {'sec': 9223372036, 'nsec': 854775807}
+
+
+class RecordingError(OSError):
+    """Writing the recording failed; an OSError, so callers drop the recorder with a warning."""
+
+
+def recording_path(directory: str | os.PathLike, system_name: str) -> Path:
+    """``<directory>/<UTC timestamp>_<system>_<short uuid>.mcap`` (the folder is not created);
+    the system name reduced to letters, digits, ``-`` and ``_``."""
+    stamp = datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')
+    name = re.sub(r'[^A-Za-z0-9_-]+', '-', system_name).strip('-')[:64] or 'system'
+    return Path(directory) / f'{stamp}_{name}_{uuid.uuid4().hex[:8]}.mcap'
+
+
+@functools.lru_cache(maxsize=None)
+def qos_profile_yaml(durability: str, depth: int) -> str:
+    """The ``offered_qos_profiles`` channel metadata as rosbag2 (Jazzy, format 9) writes it:
+    one full profile, reliable, keep_last(``depth``), infinite durations, automatic liveliness."""
+    return yaml.safe_dump([{
+        'history': 'keep_last', 'depth': int(depth), 'reliability': 'reliable',
+        'durability': durability, 'deadline': dict(_INFINITE), 'lifespan': dict(_INFINITE),
+        'liveliness': 'automatic', 'liveliness_lease_duration': dict(_INFINITE),
+        'avoid_ros_namespace_conventions': False,
+    }], sort_keys=False, default_flow_style=False)
+
+
+class FlowRecorder:
+    """Records one plan's s-evolution and result to an MCAP file (ros2 profile).
+
+    ``on_snapshot`` (the solver's thread, at the flow's log-spaced s) queues the snapshot with
+    its wall-clock stamp; the planner hands over arrays of its own, so nothing is copied. Log
+    times: the problem and snapshot 0 at ``t0`` (the wall clock at open), snapshot ``k`` at
+    ``t0 + k * LOG_STEP_NS``, the plan one step after the last snapshot. ``finish`` queues the
+    plan and closes; ``close`` (idempotent, also on leaving a ``with`` block) writes what is
+    queued and ends the file. A write that fails is an ``OSError`` (:class:`RecordingError` for
+    the rest), raised once, by the next call; the thread then drops what comes.
+    """
+
+    def __init__(self, path: str | os.PathLike, problem: Problem, *, frame_id: str = 'map',
+                 request_text: str = '') -> None:
+        self.path = Path(path)
+        self.problem = problem
+        self.frame_id = frame_id
+        self.snapshots = 0  # snapshots received
+        self._state_names = tuple(problem.system.states)
+        self._pose_index = {key: self._state_names.index(name)
+                            for key, name in problem.system.pose_map().items()
+                            if name in self._state_names}
+        self._t0 = time.time_ns()
+        self._queue: queue.Queue[tuple[str, int, Any]] = queue.Queue()
+        self._stop = threading.Event()
+        self._error: OSError | None = None
+        self._error_raised = False
+        self._closed = False
+        self._file = open(self.path, 'wb')  # noqa: SIM115 - closed by the writer thread
+        try:
+            self._start(request_text)
+        except BaseException as exc:
+            self._file.close()
+            self.path.unlink(missing_ok=True)
+            if isinstance(exc, OSError) or not isinstance(exc, Exception):
+                raise
+            raise RecordingError(f'{self.path}: cannot start the recording: {exc}') from exc
+        self._thread = threading.Thread(target=self._run, name='aghf-recording', daemon=True)
+        self._thread.start()
+
+    # --- the interface (the caller's thread) -----------------------------------------------------
+    def on_snapshot(self, snapshot: Snapshot) -> None:
+        """Queue the curve (Path) and the FlowSnapshot; ignored once finished or closed."""
+        if self._closed:
+            return
+        self._raise_error()
+        self._queue.put(('snapshot', time.time_ns(), snapshot))
+        self.snapshots += 1
+
+    def finish(self, result: PlanResult) -> None:
+        """Write the plan (path, controls, summary) after the last snapshot, then close."""
+        if self._closed:
+            return
+        self._raise_error()
+        self._queue.put(('plan', time.time_ns(), result))
+        self.close()
+
+    def close(self) -> None:
+        """Write what is queued, end the file (summary, footer) and close it; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._thread.join()
+        self._raise_error()
+
+    def __enter__(self) -> FlowRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _raise_error(self) -> None:
+        if self._error is not None and not self._error_raised:
+            self._error_raised = True
+            raise self._error
+
+    # --- the file --------------------------------------------------------------------------------
+    def _start(self, request_text: str) -> None:
+        """Header, schemas and channels, the problem message, flushed to the file."""
+        from .. import __version__
+
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.LZ4)
+        self._writer.start(profile=PROFILE, library=f'aghf_planner {__version__}')
+        schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence = dict.fromkeys(TOPICS, 0)
+        for topic, (msgtype, durability, depth) in TOPICS.items():
+            if msgtype not in schemas:
+                schemas[msgtype] = self._writer.register_schema(
+                    msgtype, SchemaEncoding.ROS2, message_definition(msgtype).encode('utf-8'))
+            self._channels[topic] = self._writer.register_channel(
+                topic, MessageEncoding.CDR, schemas[msgtype],
+                {'offered_qos_profiles': qos_profile_yaml(durability, depth)})
+        self._written = 0  # snapshots written
+        self._add('/aghf/problem', self._t0, encode.encode_string(json.dumps({
+            'format': FORMAT_VERSION, 'recorder': f'aghf_planner {__version__}',
+            'frame_id': self.frame_id, 'log_step_seconds': LOG_STEP_NS / encode.NS,
+            'pose_map': self.problem.system.pose_map(),
+            'problem': _plain(self.problem.describe()), 'request': request_text})))
+        self._writer.flush()
+
+    def _add(self, topic: str, log_time: int, data: bytes) -> None:
+        self._sequence[topic] += 1
+        self._writer.add_message(self._channels[topic], log_time=log_time, data=data,
+                                 publish_time=log_time, sequence=self._sequence[topic])
+
+    def _run(self) -> None:
+        """The writer thread: every ``FLUSH_PERIOD`` (and at close) write what is queued."""
+        stopping = False
+        try:
+            while not stopping:
+                stopping = self._stop.wait(FLUSH_PERIOD)
+                if self._drain():
+                    self._guarded(self._writer.flush)
+            self._guarded(self._writer.finish, after_error=True)
+        finally:
+            self._file.close()
+
+    def _drain(self) -> bool:
+        """Encode and add every queued item (drop them after a failure); whether any came."""
+        came = False
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return came
+            came = True
+            self._guarded(self._record, *item)
+
+    def _guarded(self, action, *args: Any, after_error: bool = False) -> None:
+        """Run a write (after a failed one only if ``after_error``); keep the first failure."""
+        if self._error is not None and not after_error:
+            return
+        try:
+            action(*args)
+        except OSError as exc:
+            self._error = self._error or exc
+        except Exception as exc:  # an encoder or mcap failure: still the recording's fault
+            self._error = self._error or RecordingError(f'{self.path}: recording failed: {exc}')
+
+    def _record(self, kind: str, stamp: int, item: Any) -> None:
+        """Encode and add one snapshot's messages, or the plan's."""
+        log_time = self._t0 + self._written * LOG_STEP_NS
+        if kind == 'snapshot':
+            self._add('/aghf/curve', log_time, encode.encode_path(
+                stamp, self.frame_id, *encode.pose_arrays(item.time, item.states,
+                                                          self._pose_index)))
+            self._add('/aghf/snapshot', log_time, encode.encode_flow_snapshot(
+                stamp, self.frame_id, item, self._state_names))
+            self._written += 1
+            return
+        if item.time.size:
+            self._add('/aghf/plan/path', log_time, encode.encode_path(
+                stamp, self.frame_id, *encode.pose_arrays(item.time, item.states,
+                                                          self._pose_index)))
+            self._add('/aghf/plan/controls', log_time,
+                      encode.encode_control_trajectory(stamp, self.frame_id, item))
+        self._add('/aghf/plan/summary', log_time,
+                  encode.encode_string(json.dumps(_summary(item))))
+
+
+def _num(x: float) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def _summary(result: PlanResult) -> dict[str, Any]:
+    """The /aghf/plan/summary JSON."""
+    return {
+        'success': bool(result.success), 'status': int(result.status),
+        'status_name': result.status.name, 'message': result.message,
+        'T': _num(result.terminal_time), 'E': _num(result.energy),
+        'endpoint_error': _num(result.endpoint_error), 'solve_seconds': _num(result.solve_seconds),
+    }
+
+
+def _plain(value: Any) -> Any:
+    """JSON-able copy: tuples to lists, numpy scalars to Python, non-finite floats to None."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return _num(float(value))
+    return value if value is None or isinstance(value, str) else str(value)
