@@ -16,11 +16,16 @@ setup(
         (f'share/{PACKAGE}/launch', glob('launch/*.py')),
     ],
     python_requires='>=3.10',
-    install_requires=['numpy', 'scipy', 'sympy', 'PyYAML', 'matplotlib'],
+    install_requires=['numpy', 'scipy', 'sympy', 'PyYAML'],
     extras_require={
-        'test': ['pytest', 'hypothesis', 'mcap', 'mcap-ros2-support', 'rosbags', 'ruff'],
+        # The tests cover every extra: recording and replay (mcap), plots (plot).
+        'test': ['pytest', 'hypothesis', 'ruff', 'mcap', 'mcap-ros2-support', 'rosbags',
+                 'matplotlib'],
         'bench': ['casadi'],
-        'mcap': ['mcap', 'mcap-ros2-support'],
+        # FlowRecorder writes with mcap and rosbags' typestore; aghf-replay reads with
+        # mcap_ros2's decoder.
+        'mcap': ['mcap', 'mcap-ros2-support', 'rosbags'],
+        'plot': ['matplotlib'],
     },
     zip_safe=True,
     maintainer='aghf_planner maintainers',

@@ -4,13 +4,28 @@ expected errors into one line on stderr and an exit code, never a traceback."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Callable, Sequence
+from types import ModuleType
 
 
 class UsageError(Exception):
     """A command-line argument is malformed (exit 2)."""
+
+
+class MissingExtraError(UsageError, ImportError):
+    """An optional dependency is not installed (exit 2); the message names the extra for it."""
+
+
+def import_extra(module: str, extra: str, purpose: str) -> ModuleType:
+    """``import module``, or a :class:`MissingExtraError` saying which extra installs it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise MissingExtraError(f"{purpose} needs {module.split('.')[0]}, which is not installed: "
+                                f"pip install 'aghf_planner[{extra}]'") from exc
 
 
 class ArgumentParser(argparse.ArgumentParser):

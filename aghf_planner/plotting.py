@@ -1,7 +1,9 @@
 """PNG figures of a plan: the curve's s-evolution (the paper's Fig. 1), controls, path, A(s).
 
 Used by ``aghf-plan --plot`` and by ``aghf-replay --plot`` (from a recording alone), so both
-draw the same pictures. matplotlib runs headless (Agg).
+draw the same pictures. matplotlib (the ``plot`` extra) runs headless (Agg); importing this
+module without it raises :class:`~aghf_planner.console.MissingExtraError`, which the CLIs print
+as one line.
 """
 
 from __future__ import annotations
@@ -9,13 +11,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use('Agg')
+from .console import import_extra
+from .result import PlanResult, Snapshot
+
+import_extra('matplotlib', 'plot', 'plotting').use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .result import PlanResult, Snapshot  # noqa: E402
 
 FIGSIZE = (8.0, 6.0)
 DPI = 100

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .console import ArgumentParser, UsageError, console_main
+from .console import ArgumentParser, UsageError, console_main, import_extra
 from .result import PlanResult, PlanStatus, Snapshot
 
 NS = 1_000_000_000
@@ -90,8 +90,11 @@ class Recording:
 def read_recording(path: str | Path) -> Recording:
     """Read every record of ``path`` in file order, tolerating a file cut short.
 
-    Raises :class:`ReplayError` for a file that cannot be opened or is not MCAP.
+    Raises :class:`ReplayError` for a file that cannot be opened or is not MCAP, and
+    :class:`~aghf_planner.console.MissingExtraError` without the ``mcap`` extra.
     """
+    for module in ('mcap', 'mcap_ros2'):
+        import_extra(module, 'mcap', 'reading a recording')
     from mcap.exceptions import InvalidMagic
     from mcap.records import Channel as McapChannel
     from mcap.records import DataEnd, Footer, Message, Schema
@@ -328,6 +331,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         raise UsageError('--wait: must be a number of seconds, 0 or more')
     if args.topics and not args.publish:
         raise UsageError('--topics: only with --publish')
+    if args.plot:
+        from .plotting import write_plots  # the plot extra: checked before reading the file
     rec = read_recording(args.file)
     if not any(t.startswith(TOPIC_PREFIX) for t in rec.channels):
         raise ReplayError(f'{args.file}: no {TOPIC_PREFIX} topics: not a flow recording of '
@@ -336,8 +341,6 @@ def run(argv: Sequence[str] | None = None) -> int:
     if not args.quiet:
         print(describe(rec), flush=True)
     if args.plot:
-        from .plotting import write_plots
-
         files = write_plots(plan_result(rec), rec.snapshots, args.plot)
         if not args.quiet:
             print(f'plots: {", ".join(str(f) for f in files) or "none (nothing to plot)"}')

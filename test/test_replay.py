@@ -1,6 +1,8 @@
-"""aghf-replay on real recordings: the summary, the plots from the file alone, truncated and bad
-files, and --publish delivering the recorded curves to a subscriber over loopback DDS."""
+"""aghf-replay on real recordings: the summary (without the solver's imports), the plots from
+the file alone (and one line without matplotlib), truncated and bad files, and --publish
+delivering the recorded curves to a subscriber over loopback DDS."""
 
+import json
 import shutil
 import subprocess
 import sys
@@ -53,6 +55,39 @@ def test_summary(recorded):
     assert f'endpoint error = {result.endpoint_error:.3g}' in out
     assert 'plan: CONVERGED (0)' in out
     assert f'/aghf/curve  nav_msgs/msg/Path  {len(seen)} messages' in out
+
+
+def test_summary_imports_neither_the_solver_nor_matplotlib(recorded):
+    """aghf-replay FILE loads no sympy, scipy, matplotlib or rclpy (1.6 s of imports)."""
+    code = ('import json, sys\n'
+            'from aghf_planner.replay import run\n'
+            f'code = run([{str(recorded[0])!r}])\n'
+            'heavy = {"sympy", "scipy", "matplotlib", "rclpy", "aghf_planner.planner"}\n'
+            'print(json.dumps([code, sorted(heavy & set(sys.modules))]))\n')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    summary, last = r.stdout.rstrip('\n').rsplit('\n', 1)
+    assert 'state: complete' in summary
+    assert json.loads(last) == [0, []]
+
+
+@pytest.mark.parametrize('entry,args', [
+    ('aghf_planner.cli', ['--example', 'parallel_parking', '--plot', '{tmp}/plots']),
+    ('aghf_planner.replay', ['{file}', '--plot', '{tmp}/plots']),
+])
+def test_plot_without_matplotlib_says_how_to_get_it(recorded, tmp_path, entry, args):
+    """--plot with matplotlib unimportable: one line naming the plot extra, exit 2, before any
+    plan or summary."""
+    argv = [a.format(tmp=tmp_path, file=recorded[0]) for a in args]
+    code = ('import runpy, sys\n'
+            'sys.modules["matplotlib"] = None  # import matplotlib: ImportError\n'
+            f'sys.argv = ["x", *{argv!r}]\n'
+            f'runpy.run_module({entry!r}, run_name="__main__")\n')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count('\n') == 1 and 'Traceback' not in r.stderr
+    assert 'matplotlib' in r.stderr and "pip install 'aghf_planner[plot]'" in r.stderr
+    assert r.stdout == '' and not (tmp_path / 'plots').exists()
 
 
 def test_plot_from_the_file_alone(recorded, tmp_path):
