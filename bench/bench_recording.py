@@ -6,9 +6,9 @@ Times the whole plan of the example without recording (``plan(problem)``), with 
 ``on_snapshot`` (what the planner itself spends on snapshots), and with a
 :class:`~aghf_planner.recording.FlowRecorder` (open + the plan feeding ``on_snapshot`` + finish
 and close, into a temporary folder). Runs are interleaved, after one warm-up run of each (the
-symbolic model and the schemas are cached per process), and the medians are compared, in wall
-time and in this process's CPU time (all threads: the recorder's flusher too), which other
-load on the machine disturbs less.
+symbolic model, the typestore and the schemas are cached per process), and the medians are
+compared, in wall time and in this process's CPU time (all threads: the recorder's writer
+thread too), which other load on the machine disturbs less.
 """
 
 from __future__ import annotations
@@ -85,6 +85,7 @@ def main() -> None:
         print(f'  {label:32s}{med[name][0]:10.2f}{med[name][1]:10.2f}')
     wall, cpu = ((med['recorded'][i] / med['plain'][i] - 1) * 100 for i in (0, 1))
     print(f'recording overhead: {wall:+.1f} % wall, {cpu:+.1f} % CPU (budget 20 %)')
+
 
 if __name__ == '__main__':
     main()

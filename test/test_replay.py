@@ -58,8 +58,10 @@ def test_summary(recorded):
 
 
 def test_summary_imports_neither_the_solver_nor_matplotlib(recorded):
-    """aghf-replay FILE loads no sympy, scipy, matplotlib or rclpy (1.6 s of imports)."""
+    """aghf-replay FILE (and the recorder's package) loads no sympy, scipy, matplotlib or
+    rclpy (1.6 s of imports)."""
     code = ('import json, sys\n'
+            'import aghf_planner.recording\n'
             'from aghf_planner.replay import run\n'
             f'code = run([{str(recorded[0])!r}])\n'
             'heavy = {"sympy", "scipy", "matplotlib", "rclpy", "aghf_planner.planner"}\n'

@@ -25,11 +25,11 @@ _U32 = struct.Struct('<I')
 
 
 def offsets_ns(times: np.ndarray) -> np.ndarray:
-    """Seconds (true time) to integer nanoseconds, non-finite values as 0."""
+    """Seconds (true time) to integer nanoseconds, non-finite values as 0, within 1e9 s."""
     t = np.asarray(times, dtype=float)
-    if not np.isfinite(t).all():
-        t = np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0)
-    return np.rint(np.clip(t, -1e9, 1e9) * NS).astype(np.int64)
+    if not np.abs(t).max(initial=0.0) <= 1e9:  # NaN, infinite or huge: the rare path
+        t = np.clip(np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0), -1e9, 1e9)
+    return np.rint(t * NS).astype(np.int64)
 
 
 def pose_arrays(times: np.ndarray, states: np.ndarray, index: Mapping[str, int]
