@@ -31,7 +31,7 @@ from aghf_planner.recording import (
     recording_path,
     schemas,
 )
-from aghf_planner.recording.encode import encode_path, pose_arrays
+from aghf_planner.recording.encode import encode_path, encode_paths, pose_arrays
 from aghf_planner.replay import read_recording
 
 PLAN = [sys.executable, '-m', 'aghf_planner.cli']
@@ -213,9 +213,16 @@ def test_numpy_path_encoder_gives_rosbags_bytes(recorded, frame, points):
     offsets, poses = pose_arrays(times, snap.states[:points], index)
     typestore = get_typestore(Stores.ROS2_JAZZY)
     stamp = 1_765_000_000 * 10**9 + 123_456_789
-    reference = typestore.serialize_cdr(rosbags_path(typestore, stamp, frame, offsets, poses),
-                                        'nav_msgs/msg/Path')
-    assert encode_path(stamp, frame, offsets, poses) == bytes(reference)
+    def reference(stamp_ns, offsets, poses):
+        msg = rosbags_path(typestore, stamp_ns, frame, offsets, poses)
+        return bytes(typestore.serialize_cdr(msg, 'nav_msgs/msg/Path'))
+
+    assert encode_path(stamp, frame, offsets, poses) == reference(stamp, offsets, poses)
+    # A batch (what the writer thread encodes) gives each path's own bytes.
+    batch = encode_paths([stamp, stamp + 7], frame, np.stack([offsets, offsets + 3]),
+                         np.stack([poses, poses[::-1]]))
+    assert batch == [reference(stamp, offsets, poses),
+                     reference(stamp + 7, offsets + 3, poses[::-1])]
 
 
 def test_own_types_from_the_source_tree_match_the_installed(monkeypatch, tmp_path):

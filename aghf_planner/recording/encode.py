@@ -34,18 +34,20 @@ def offsets_ns(times: np.ndarray) -> np.ndarray:
 
 def pose_arrays(times: np.ndarray, states: np.ndarray, index: Mapping[str, int]
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(offsets ns (K,), poses (K, 7))`` of states (K, n) by the pose map: x, y, z, then the
-    quaternion (x, y, z, w) of the yaw; a state the map does not name is 0 (no yaw: identity)."""
+    """``(offsets ns (..., K), poses (..., K, 7))`` of states (..., K, n) by the pose map: x, y,
+    z, then the quaternion (x, y, z, w) of the yaw; a state the map does not name is 0 (no yaw:
+    the identity). Leading dimensions batch several curves."""
     states = np.asarray(states, dtype=float)
-    poses = np.zeros((len(states), 7))
+    poses = np.zeros((*states.shape[:-1], 7))
     for j, key in enumerate(('x', 'y', 'z')):
         if key in index:
-            poses[:, j] = states[:, index[key]]
+            poses[..., j] = states[..., index[key]]
     if 'yaw' in index:
-        half = 0.5 * states[:, index['yaw']]
-        poses[:, 5], poses[:, 6] = np.sin(half), np.cos(half)
+        half = 0.5 * states[..., index['yaw']]
+        np.sin(half, out=poses[..., 5])
+        np.cos(half, out=poses[..., 6])
     else:
-        poses[:, 6] = 1.0
+        poses[..., 6] = 1.0
     return offsets_ns(times), poses
 
 
@@ -58,27 +60,38 @@ def _pose_dtype(size: int) -> np.dtype:
                      'offsets': [0, 4, 8, 12, body], 'itemsize': body + 56})
 
 
-def encode_path(stamp_ns: int, frame_id: str, offsets: np.ndarray, poses: np.ndarray) -> bytes:
-    """A nav_msgs/msg/Path: pose ``i`` (x, y, z, qx, qy, qz, qw) stamped ``stamp_ns +
-    offsets[i]``, all in ``frame_id``.
+def encode_paths(stamps_ns: Sequence[int], frame_id: str, offsets: np.ndarray,
+                 poses: np.ndarray) -> list[bytes]:
+    """nav_msgs/msg/Path messages, one per stamp: path ``h`` has the poses ``poses[h]`` (K x 7:
+    x, y, z, qx, qy, qz, qw), pose ``i`` stamped ``stamps_ns[h] + offsets[h, i]``, all in
+    ``frame_id``; one batch of numpy operations for all the paths.
 
     CDR offsets count after the encapsulation header. The first PoseStamped starts 4-aligned
     (after the count); its doubles are 8-aligned, so every later one starts 8-aligned: those
     are one record array.
     """
+    H, K = poses.shape[:2]
     frame = frame_id.encode('utf-8') + b'\0'
-    head = _TIME.pack(*divmod(int(stamp_ns), NS)) + _U32.pack(len(frame)) + frame
-    head += bytes(-len(head) % 4) + _U32.pack(len(poses))
-    if not len(poses):
-        return CDR_LE + head
-    sec, nsec = np.divmod(int(stamp_ns) + np.asarray(offsets, dtype=np.int64), NS)
-    first = _TIME.pack(int(sec[0]), int(nsec[0])) + _U32.pack(len(frame)) + frame
-    first += bytes(-(len(head) + len(first)) % 8) + np.asarray(poses[0], '<f8').tobytes()
-    rest = np.zeros(len(poses) - 1, _pose_dtype(len(frame)))
-    rest['sec'], rest['nsec'], rest['len'] = sec[1:], nsec[1:], len(frame)
+    frame_part = _U32.pack(len(frame)) + frame
+    count = bytes(-(8 + len(frame_part)) % 4) + _U32.pack(K)
+    heads = [_TIME.pack(*divmod(int(st), NS)) + frame_part + count for st in stamps_ns]
+    if K == 0:
+        return [CDR_LE + head for head in heads]
+    sec, nsec = np.divmod(np.asarray(stamps_ns, dtype=np.int64)[:, None] + offsets, NS)
+    pad = bytes(-(len(heads[0]) + 8 + len(frame_part)) % 8)
+    rest = np.zeros((H, K - 1), _pose_dtype(len(frame)))
+    rest['sec'], rest['nsec'], rest['len'] = sec[:, 1:], nsec[:, 1:], len(frame)
     rest['frame'] = np.frombuffer(frame, np.uint8)
-    rest['pose'] = poses[1:]
-    return b''.join((CDR_LE, head, first, rest.tobytes()))
+    rest['pose'] = poses[:, 1:]
+    first = np.ascontiguousarray(poses[:, 0], dtype='<f8')
+    return [b''.join((CDR_LE, heads[h], _TIME.pack(int(sec[h, 0]), int(nsec[h, 0])), frame_part,
+                      pad, first[h].tobytes(), rest[h].tobytes())) for h in range(H)]
+
+
+def encode_path(stamp_ns: int, frame_id: str, offsets: np.ndarray, poses: np.ndarray) -> bytes:
+    """One nav_msgs/msg/Path (see :func:`encode_paths`)."""
+    return encode_paths([stamp_ns], frame_id, np.asarray(offsets)[None],
+                        np.asarray(poses)[None])[0]
 
 
 # --- through rosbags -----------------------------------------------------------------------------

@@ -8,6 +8,7 @@ to the file once the last flush is ``FLUSH_PERIOD`` old (or the queue is idle th
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 import math
 import os
@@ -197,15 +198,19 @@ class FlowRecorder:
             self._file.close()
 
     def _drain(self) -> bool:
-        """Encode and add every queued item (drop them after a failure); whether any came."""
-        came = False
+        """Encode and add every queued item (none after a failure); whether any came."""
+        items = []
         while True:
             try:
-                item = self._queue.get_nowait()
+                items.append(self._queue.get_nowait())
             except queue.Empty:
-                return came
-            came = True
-            self._guarded(self._record, *item)
+                break
+        # Runs of equally shaped snapshots are encoded as one batch; finish's plan comes last.
+        for kind, run in itertools.groupby(items, key=lambda item: (
+                item[0], np.shape(item[2].states) if item[0] == 'snapshot' else None)):
+            self._guarded(self._add_snapshots if kind[0] == 'snapshot' else self._add_plan,
+                          list(run))
+        return bool(items)
 
     def _guarded(self, action, *args: Any, after_error: bool = False) -> None:
         """Run a write (after a failed one only if ``after_error``); keep the first failure."""
@@ -218,25 +223,31 @@ class FlowRecorder:
         except Exception as exc:  # an encoder or mcap failure: still the recording's fault
             self._error = self._error or RecordingError(f'{self.path}: recording failed: {exc}')
 
-    def _record(self, kind: str, stamp: int, item: Any) -> None:
-        """Encode and add one snapshot's messages, or the plan's."""
-        log_time = self._t0 + self._written * LOG_STEP_NS
-        if kind == 'snapshot':
-            self._add('/aghf/curve', log_time, encode.encode_path(
-                stamp, self.frame_id, *encode.pose_arrays(item.time, item.states,
-                                                          self._pose_index)))
+    def _add_snapshots(self, run: list[tuple[str, int, Snapshot]]) -> None:
+        """Each snapshot's curve (Path) and FlowSnapshot, at t0 + k * LOG_STEP_NS."""
+        stamps = [stamp for _, stamp, _ in run]
+        paths = encode.encode_paths(stamps, self.frame_id, *encode.pose_arrays(
+            np.stack([snap.time for _, _, snap in run]),
+            np.stack([snap.states for _, _, snap in run]), self._pose_index))
+        for path, (_, stamp, snap) in zip(paths, run, strict=True):
+            log_time = self._t0 + self._written * LOG_STEP_NS
+            self._add('/aghf/curve', log_time, path)
             self._add('/aghf/snapshot', log_time, encode.encode_flow_snapshot(
-                stamp, self.frame_id, item, self._state_names))
+                stamp, self.frame_id, snap, self._state_names))
             self._written += 1
-            return
-        if item.time.size:
-            self._add('/aghf/plan/path', log_time, encode.encode_path(
-                stamp, self.frame_id, *encode.pose_arrays(item.time, item.states,
-                                                          self._pose_index)))
-            self._add('/aghf/plan/controls', log_time,
-                      encode.encode_control_trajectory(stamp, self.frame_id, item))
-        self._add('/aghf/plan/summary', log_time,
-                  encode.encode_string(json.dumps(_summary(item))))
+
+    def _add_plan(self, run: list[tuple[str, int, PlanResult]]) -> None:
+        """The plan (path, controls, summary), one log step after the last snapshot."""
+        log_time = self._t0 + self._written * LOG_STEP_NS
+        for _, stamp, result in run:
+            if result.time.size:
+                self._add('/aghf/plan/path', log_time, encode.encode_path(
+                    stamp, self.frame_id, *encode.pose_arrays(result.time, result.states,
+                                                              self._pose_index)))
+                self._add('/aghf/plan/controls', log_time,
+                          encode.encode_control_trajectory(stamp, self.frame_id, result))
+            self._add('/aghf/plan/summary', log_time,
+                      encode.encode_string(json.dumps(_summary(result))))
 
 
 def _num(x: float) -> float | None:
