@@ -1,8 +1,9 @@
 """FlowRecorder: one plan's heat flow and result into an MCAP file (ros2 profile).
 
-The caller's thread only queues what it is handed (``on_snapshot`` returns at once); one writer
-thread per recorder takes the queue, encodes, adds to the open LZ4 chunk and flushes the chunk
-to the file once the last flush is ``FLUSH_PERIOD`` old (or the queue is idle that long).
+The caller's thread only queues what it is handed (``on_snapshot`` returns at once). One writer
+thread per recorder sleeps until something is queued, gives the rest of a burst ``FLUSH_PERIOD``
+to come, then encodes it all, adds it to the open LZ4 chunk and flushes the chunk to the file:
+a snapshot is on disk within 0.1 s, and a process killed mid-plan leaves a readable file.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ if TYPE_CHECKING:  # the problem module pulls in sympy; the recorder needs only 
 PROFILE = 'ros2'
 LOG_STEP_NS = 100_000_000  # 0.1 s of log time per snapshot
 CHUNK_SIZE = 64 * 1024  # an upper bound: a flush ends the chunk sooner
-FLUSH_PERIOD = 0.05  # seconds: what was queued reaches the file this long after the last flush
+FLUSH_PERIOD = 0.05  # seconds a burst of snapshots is gathered before it is written and flushed
 FORMAT_VERSION = 1
 
 #: topic -> (message type, durability, depth)
@@ -101,7 +102,7 @@ class FlowRecorder:
                             for key, name in problem.system.pose_map().items()
                             if name in self._state_names}
         self._t0 = time.time_ns()
-        self._queue: queue.Queue[tuple[str, int, Any]] = queue.Queue()
+        self._queue: queue.Queue[tuple[str, int, Any] | None] = queue.Queue()
         self._stop = threading.Event()
         self._error: OSError | None = None
         self._error_raised = False
@@ -140,6 +141,7 @@ class FlowRecorder:
         if self._closed:
             return
         self._closed = True
+        self._queue.put(None)
         self._stop.set()
         self._thread.join()
         self._raise_error()
@@ -186,31 +188,32 @@ class FlowRecorder:
                                  publish_time=log_time, sequence=self._sequence[topic])
 
     def _run(self) -> None:
-        """The writer thread: every ``FLUSH_PERIOD`` (and at close) write what is queued."""
-        stopping = False
+        """The writer thread: asleep until something is queued, then ``FLUSH_PERIOD`` for the
+        rest of a burst to come (close cuts it short), then all of it written and flushed."""
         try:
-            while not stopping:
-                stopping = self._stop.wait(FLUSH_PERIOD)
-                if self._drain():
-                    self._guarded(self._writer.flush)
+            while True:
+                items = [self._queue.get()]
+                if items[0] is not None:
+                    self._stop.wait(FLUSH_PERIOD)
+                while not self._queue.empty():
+                    items.append(self._queue.get())
+                stop = items[-1] is None  # close's mark comes last: nothing is queued after it
+                self._write([item for item in items if item is not None])
+                if stop:
+                    break
             self._guarded(self._writer.finish, after_error=True)
         finally:
             self._file.close()
 
-    def _drain(self) -> bool:
-        """Encode and add every queued item (none after a failure); whether any came."""
-        items = []
-        while True:
-            try:
-                items.append(self._queue.get_nowait())
-            except queue.Empty:
-                break
+    def _write(self, items: list[tuple[str, int, Any]]) -> None:
+        """Encode and add the items (none after a failure), then flush the chunk."""
         # Runs of equally shaped snapshots are encoded as one batch; finish's plan comes last.
         for kind, run in itertools.groupby(items, key=lambda item: (
                 item[0], np.shape(item[2].states) if item[0] == 'snapshot' else None)):
             self._guarded(self._add_snapshots if kind[0] == 'snapshot' else self._add_plan,
                           list(run))
-        return bool(items)
+        if items:
+            self._guarded(self._writer.flush)
 
     def _guarded(self, action, *args: Any, after_error: bool = False) -> None:
         """Run a write (after a failed one only if ``after_error``); keep the first failure."""
