@@ -137,10 +137,10 @@ def encode_control_trajectory(stamp_ns: int, frame_id: str, result: PlanResult) 
     types = _types()
     point = types['aghf_interfaces/msg/ControlTrajectoryPoint']
     K = len(result.time)
-    controls = np.asarray(result.controls, dtype=float).reshape(K, -1)
-    states = np.asarray(result.states, dtype=float).reshape(K, -1)
+    controls = _doubles(result.controls).reshape(K, -1)  # rows: contiguous float64 already
+    states = _doubles(result.states).reshape(K, -1)
     points = [point(time_from_start=_time(ns, 'builtin_interfaces/msg/Duration'),
-                    controls=_doubles(u), states=_doubles(x))
+                    controls=u, states=x)
               for ns, u, x in zip(offsets_ns(result.time), controls, states, strict=True)]
     return _serialize(types['aghf_interfaces/msg/ControlTrajectory'](
         header=_header(stamp_ns, frame_id), control_names=list(result.control_names),
