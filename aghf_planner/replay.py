@@ -95,54 +95,55 @@ def read_recording(path: str | Path) -> Recording:
     """
     for module in ('mcap', 'mcap_ros2'):
         import_extra(module, 'mcap', 'reading a recording')
-    from mcap.exceptions import InvalidMagic
-    from mcap.records import Channel as McapChannel
-    from mcap.records import DataEnd, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader
-
     rec = Recording(Path(path))
     try:
         stream = open(rec.path, 'rb')  # noqa: SIM115 - closed below
     except OSError as exc:
         raise ReplayError(f'{path}: cannot open the file ({exc.strerror})') from None
-    schemas: dict[int, Any] = {}
-    by_id: dict[int, Channel] = {}
-    records = 0
     with stream:
-        try:
-            for record in StreamReader(stream, validate_crcs=True).records:
-                records += 1
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, McapChannel):
-                    if record.id not in by_id:
-                        schema = schemas.get(record.schema_id)
-                        ch = Channel(record.id, record.topic,
-                                     schema.name if schema is not None else '',
-                                     record.message_encoding,
-                                     record.metadata.get('offered_qos_profiles', ''), schema)
-                        by_id[record.id] = ch
-                        rec.channels.setdefault(ch.topic, ch)
-                elif isinstance(record, Message):
-                    ch = by_id.get(record.channel_id)
-                    if ch is not None:
-                        rec.messages.append(RawMessage(ch, record.log_time, record.publish_time,
-                                                       record.data))
-                elif isinstance(record, (DataEnd, Footer)):
-                    rec.complete = True
-        except InvalidMagic:
-            raise ReplayError(f'{path}: not an MCAP file') from None
-        except Exception as exc:  # EndOfFile, a struct error, a CRC error: a cut or bad tail
-            if records == 0:
-                raise ReplayError(f'{path}: not an MCAP file ({exc or type(exc).__name__})'
-                                  ) from None
-            rec.truncated = True
-            rec.error = str(exc) or type(exc).__name__
+        _read_records(rec, stream)
     if not rec.complete:
         rec.truncated = True
     rec.messages.sort(key=lambda m: m.log_time)  # stable: file order within one log time
     _decode_flow(rec)
     return rec
+
+
+def _read_records(rec: Recording, stream: Any) -> None:
+    """The channels and messages of ``stream`` into ``rec``, up to a cut or a bad tail."""
+    from mcap.exceptions import InvalidMagic
+    from mcap.records import Channel as McapChannel
+    from mcap.records import DataEnd, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Any] = {}
+    by_id: dict[int, Channel] = {}
+    records = 0
+    try:
+        for record in StreamReader(stream, validate_crcs=True).records:
+            records += 1
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, McapChannel) and record.id not in by_id:
+                schema = schemas.get(record.schema_id)
+                ch = Channel(record.id, record.topic, schema.name if schema is not None else '',
+                             record.message_encoding,
+                             record.metadata.get('offered_qos_profiles', ''), schema)
+                by_id[record.id] = ch
+                rec.channels.setdefault(ch.topic, ch)
+            elif isinstance(record, Message) and record.channel_id in by_id:
+                rec.messages.append(RawMessage(by_id[record.channel_id], record.log_time,
+                                               record.publish_time, record.data))
+            elif isinstance(record, (DataEnd, Footer)):
+                rec.complete = True
+    except InvalidMagic:
+        raise ReplayError(f'{rec.path}: not an MCAP file') from None
+    except Exception as exc:  # EndOfFile, a struct error, a CRC error: a cut or bad tail
+        if records == 0:
+            raise ReplayError(f'{rec.path}: not an MCAP file ({exc or type(exc).__name__})'
+                              ) from None
+        rec.truncated = True
+        rec.error = str(exc) or type(exc).__name__
 
 
 def _decoders(rec: Recording) -> dict[int, Any]:
@@ -322,15 +323,20 @@ def _select_topics(rec: Recording, wanted: Iterable[str] | None) -> list[str]:
     return wanted
 
 
-def run(argv: Sequence[str] | None = None) -> int:
-    """The CLI's body; returns the exit code."""
-    args = build_parser().parse_args(argv)
+def _check(args: argparse.Namespace) -> argparse.Namespace:
+    """The arguments argparse cannot check alone."""
     if not (args.rate > 0 and np.isfinite(args.rate)):
         raise UsageError('--rate: must be a positive number')
     if not (args.wait >= 0 and np.isfinite(args.wait)):
         raise UsageError('--wait: must be a number of seconds, 0 or more')
     if args.topics and not args.publish:
         raise UsageError('--topics: only with --publish')
+    return args
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """The CLI's body; returns the exit code."""
+    args = _check(build_parser().parse_args(argv))
     if args.plot:
         from .plotting import write_plots  # the plot extra: checked before reading the file
     rec = read_recording(args.file)
