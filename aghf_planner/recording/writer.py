@@ -104,10 +104,11 @@ class FlowRecorder:
         self._t0 = time.time_ns()
         self._queue: queue.Queue[tuple[str, int, Any] | None] = queue.Queue()
         self._stop = threading.Event()
+        self._left: list[Any] = []  # what the writer thread held when it stopped
         self._error: OSError | None = None
         self._error_raised = False
         self._closed = False
-        self._file = open(self.path, 'wb')  # noqa: SIM115 - closed by the writer thread
+        self._file = open(self.path, 'wb')  # noqa: SIM115 - closed by close()
         try:
             self._start(request_text)
         except BaseException as exc:
@@ -137,13 +138,22 @@ class FlowRecorder:
         self.close()
 
     def close(self) -> None:
-        """Write what is queued, end the file (summary, footer) and close it; idempotent."""
+        """Write what is queued, end the file (summary, footer) and close it; idempotent.
+
+        The writer thread stops first (at once, unless it is writing a burst); the rest is
+        written here, in the caller's thread, which would have to wait for it anyway.
+        """
         if self._closed:
             return
         self._closed = True
-        self._queue.put(None)
         self._stop.set()
+        self._queue.put(None)
         self._thread.join()
+        try:
+            self._write([item for item in self._take(self._left) if item is not None])
+            self._guarded(self._writer.finish, after_error=True)
+        finally:
+            self._file.close()
         self._raise_error()
 
     def __enter__(self) -> FlowRecorder:
@@ -189,21 +199,22 @@ class FlowRecorder:
 
     def _run(self) -> None:
         """The writer thread: asleep until something is queued, then ``FLUSH_PERIOD`` for the
-        rest of a burst to come (close cuts it short), then all of it written and flushed."""
-        try:
-            while True:
-                items = [self._queue.get()]
-                if items[0] is not None:
-                    self._stop.wait(FLUSH_PERIOD)
-                while not self._queue.empty():
-                    items.append(self._queue.get())
-                stop = items[-1] is None  # close's mark comes last: nothing is queued after it
-                self._write([item for item in items if item is not None])
-                if stop:
-                    break
-            self._guarded(self._writer.finish, after_error=True)
-        finally:
-            self._file.close()
+        rest of a burst to come, then all of it written and flushed; at close it returns,
+        leaving what it holds to :meth:`close`."""
+        while True:
+            items = [self._queue.get()]
+            if items[0] is None or self._stop.wait(FLUSH_PERIOD):
+                break
+            if self._take(items)[-1] is None:  # close's mark (last: nothing comes after it)
+                break
+            self._write(items)
+        self._left = items
+
+    def _take(self, items: list[Any]) -> list[Any]:
+        """``items``, then everything queued now."""
+        while not self._queue.empty():
+            items.append(self._queue.get())
+        return items
 
     def _write(self, items: list[tuple[str, int, Any]]) -> None:
         """Encode and add the items (none after a failure), then flush the chunk."""
