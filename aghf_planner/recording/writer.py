@@ -4,6 +4,7 @@ The caller's thread only queues what it is handed (``on_snapshot`` returns at on
 thread per recorder sleeps until something is queued, gives the rest of a burst ``FLUSH_PERIOD``
 to come, then encodes it all, adds it to the open LZ4 chunk and flushes the chunk to the file:
 a snapshot is on disk within 0.1 s, and a process killed mid-plan leaves a readable file.
+``close`` stops the thread, then writes the rest and ends the file in the caller's thread.
 """
 
 from __future__ import annotations
