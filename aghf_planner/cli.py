@@ -87,7 +87,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     if args.timeout is not None and not (args.timeout > 0 and np.isfinite(args.timeout)):
         raise UsageError('--timeout: must be a positive number of seconds')
     if args.plot:  # the plot extra: a missing one is one line before the plan, not after
-        from .plotting import plot_energy_sweep, write_plots
+        from . import plotting  # noqa: F401
     problem = load_problem(args.example or args.problem)
     snapshots: list[Snapshot] = []
     recorder = None
@@ -118,6 +118,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     if not args.quiet or not result.success:
         print(summary(result), file=sys.stdout if result.success else sys.stderr)
     if args.plot:
+        from .plotting import plot_energy_sweep, write_plots
+
         files = write_plots(result, snapshots, args.plot)
         if sweep is not None:
             points = sweep_terminal_time(problem, sweep)

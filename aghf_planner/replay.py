@@ -337,8 +337,8 @@ def _check(args: argparse.Namespace) -> argparse.Namespace:
 def run(argv: Sequence[str] | None = None) -> int:
     """The CLI's body; returns the exit code."""
     args = _check(build_parser().parse_args(argv))
-    if args.plot:
-        from .plotting import write_plots  # the plot extra: checked before reading the file
+    if args.plot:  # the plot extra: a missing one is one line before the file is read
+        from . import plotting  # noqa: F401
     rec = read_recording(args.file)
     if not any(t.startswith(TOPIC_PREFIX) for t in rec.channels):
         raise ReplayError(f'{args.file}: no {TOPIC_PREFIX} topics: not a flow recording of '
@@ -347,6 +347,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     if not args.quiet:
         print(describe(rec), flush=True)
     if args.plot:
+        from .plotting import write_plots
+
         files = write_plots(plan_result(rec), rec.snapshots, args.plot)
         if not args.quiet:
             print(f'plots: {", ".join(str(f) for f in files) or "none (nothing to plot)"}')
