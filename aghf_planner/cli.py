@@ -73,6 +73,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     sweep = _sweep_spec(args.sweep_terminal_time) if args.sweep_terminal_time else None
     if args.timeout is not None and not (args.timeout > 0 and np.isfinite(args.timeout)):
         raise UsageError('--timeout: must be a positive number of seconds')
+    if args.plot:  # the plot extra: a missing one is one line before the plan, not after
+        from . import plotting  # noqa: F401
     problem = load_problem(args.example or args.problem)
     snapshots: list[Snapshot] = []
     recorder = None
