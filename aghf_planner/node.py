@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 import traceback
-from concurrent.futures import CancelledError, ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -49,7 +50,7 @@ from aghf_interfaces.msg import ControlTrajectory
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
 from aghf_planner.problem import Limits
-from aghf_planner.result import PlanResult, Snapshot
+from aghf_planner.result import PlanResult, PlanStatus, Snapshot
 from aghf_planner.solver_process import SolverProcess
 from msg_adapters import (
     ErrorCode,
@@ -61,6 +62,7 @@ from msg_adapters import (
     fill_answer,
     fill_error,
     job_from_request,
+    one_line,
 )
 
 NODE_NAME = 'aghf_planner'
@@ -69,7 +71,17 @@ BUSY_POLICIES = ('reject', 'queue')
 # goal requests and parameter services.
 SPARE_THREADS = 4
 # Seconds between two checks of the stop flag while spinning.
-SPIN_PERIOD = 0.2
+SPIN_PERIOD = 0.05
+# Seconds a waiting request looks again at its goal's cancel flag (cancelled while queued).
+QUEUE_POLL = 0.05
+# Seconds the node spins on at shutdown for the answers to go out (they are CANCELLED at once).
+DRAIN_TIMEOUT = 0.3
+# Depth of the request queues of the service and the action's goal, cancel and result services:
+# a burst of this many requests at once is held until answered (BUSY included), not dropped
+# as with the default depth of 10.
+REQUEST_DEPTH = 1000
+# Characters of a request's own text (its system name) that go into one log line.
+LOG_ECHO = 120
 
 LATCHED = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -77,6 +89,17 @@ LATCHED = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+REQUESTS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=REQUEST_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def echo(text: str, limit: int = LOG_ECHO) -> str:
+    """``text`` for a log line: cut *before* it is formatted (a request field can be megabytes)."""
+    return one_line(str(text)[:limit + 1], limit)
 
 
 def _float_range(low: float, high: float) -> dict[str, Any]:
@@ -171,6 +194,33 @@ class Admission:
             self._admitted -= 1
 
 
+class InFlight:
+    """Counts the requests and goals not answered yet, so that shutdown can wait for them."""
+
+    def __init__(self) -> None:
+        self._zero = threading.Condition()
+        self._count = 0
+
+    def enter(self) -> None:
+        with self._zero:
+            self._count += 1
+
+    def leave(self) -> None:
+        with self._zero:
+            self._count -= 1
+            if self._count <= 0:
+                self._zero.notify_all()
+
+    @property
+    def count(self) -> int:
+        with self._zero:
+            return self._count
+
+
+class Stopping(Exception):
+    """The node shuts down while the request waits: it is answered CANCELLED."""
+
+
 @dataclass
 class Outcome:
     """What the worker thread hands back: the result, the recording and any warnings."""
@@ -191,7 +241,9 @@ class PlannerNode(Node):
                 name, default, ParameterDescriptor(description=description, **extras)
             )
         self._stopping = threading.Event()
+        self._stopped = Future()  # done at shutdown: every waiting request wakes at once
         self._admission = Admission()
+        self._in_flight = InFlight()
         self._solver = ThreadPoolExecutor(max_workers=1, thread_name_prefix='aghf_solver')
         self._solver.submit(lambda: None)  # its thread now, not at the first plan: see main()
         self._process = SolverProcess(log=self.get_logger().info)
@@ -201,7 +253,7 @@ class PlannerNode(Node):
         )
         group = ReentrantCallbackGroup()
         self._service = self.create_service(
-            PlanMotionService, '~/plan', self._on_plan, callback_group=group
+            PlanMotionService, '~/plan', self._on_plan, callback_group=group, qos_profile=REQUESTS
         )
         self._action = ActionServer(
             self, PlanMotionAction, '~/plan_motion',
@@ -209,6 +261,9 @@ class PlannerNode(Node):
             goal_callback=self._on_goal,
             cancel_callback=self._on_cancel,
             callback_group=group,
+            goal_service_qos_profile=REQUESTS,
+            result_service_qos_profile=REQUESTS,
+            cancel_service_qos_profile=REQUESTS,
             # rclpy keeps a finished goal's result 900 s by default: at a goal a second, 900
             # plans in memory (+33 kB per 30-point plan measured; a 2000-point one holds more).
             result_timeout=self.get_parameter('result_timeout').value,
@@ -258,30 +313,39 @@ class PlannerNode(Node):
 
     # --- service and action callbacks ------------------------------------------------------------
     def _on_plan(self, request, response):
-        return self._serve(request, response, admitted=False)
+        self._in_flight.enter()
+        try:
+            return self._serve(request, response, admitted=False)
+        finally:
+            self._in_flight.leave()
 
     def _on_goal(self, goal_request) -> GoalResponse:
-        # The goal takes its place here; _serve releases it.
+        # The goal takes its place here; _serve releases it. It is in flight until _on_execute
+        # has answered it.
         if self._stopping.is_set() or not self._admission.try_admit(self._settings().capacity):
             self.get_logger().warning(
-                f'goal for {goal_request.system or "a defined system"!r} rejected: busy'
-            )
+                f'goal for {echo(goal_request.system or "a defined system")!r} rejected: '
+                + ('the node is shutting down' if self._stopping.is_set() else 'busy'))
             return GoalResponse.REJECT
+        self._in_flight.enter()
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
         return CancelResponse.ACCEPT
 
     def _on_execute(self, goal_handle):
-        result = self._serve(goal_handle.request, PlanMotionAction.Result(), admitted=True,
-                             goal_handle=goal_handle)
-        if result.error_code == ErrorCode.NONE:
-            goal_handle.succeed()
-        elif result.error_code == ErrorCode.CANCELLED and goal_handle.is_cancel_requested:
-            goal_handle.canceled()
-        else:
-            goal_handle.abort()
-        return result
+        try:
+            result = self._serve(goal_handle.request, PlanMotionAction.Result(), admitted=True,
+                                 goal_handle=goal_handle)
+            if result.error_code == ErrorCode.NONE:
+                goal_handle.succeed()
+            elif result.error_code == ErrorCode.CANCELLED:
+                _cancel_goal(goal_handle)
+            else:
+                goal_handle.abort()
+            return result
+        finally:
+            self._in_flight.leave()
 
     # --- one request, service or action ----------------------------------------------------------
     def _serve(self, request, answer, *, admitted: bool, goal_handle=None):
@@ -304,11 +368,15 @@ class PlannerNode(Node):
             self.get_logger().info(
                 f'{kind} {job.problem.system.name} admitted: {job.problem.solver.grid_points} '
                 f'grid points, timeout {job.timeout:g} s')
-            outcome = self._solver.submit(self._solve, job, settings, goal_handle, t0).result()
+            future = self._solver.submit(self._solve, job, settings, goal_handle, t0)
+            outcome = self._await(future, goal_handle)
             return self._answer(answer, job, outcome, kind)
-        except CancelledError:  # still queued when the node shut down
+        except Stopping:  # planning or queued when the node shut down
             return fill_error(answer, ErrorCode.CANCELLED,
                               'cancelled: the planner node is shutting down',
+                              planning_time=time.monotonic() - t0)
+        except CancelledError:  # a goal cancelled while it waited its turn: it never started
+            return fill_error(answer, ErrorCode.CANCELLED, 'cancelled before planning began',
                               planning_time=time.monotonic() - t0)
         except ProblemError as exc:
             self.get_logger().warning(f'{kind} rejected: {exc}')
@@ -320,6 +388,19 @@ class PlannerNode(Node):
         finally:
             if held:
                 self._admission.release()
+
+    def _await(self, future: Future, goal_handle) -> Outcome:
+        """The outcome of ``future``; Stopping once the node shuts down, CancelledError when the
+        goal is cancelled before its plan started (it is taken off the queue)."""
+        while True:
+            wait((future, self._stopped), timeout=QUEUE_POLL, return_when=FIRST_COMPLETED)
+            if self._stopped.done():
+                future.cancel()
+                raise Stopping
+            if future.done():
+                return future.result()
+            if goal_handle is not None and goal_handle.is_cancel_requested and future.cancel():
+                raise CancelledError
 
     def _busy_message(self, settings: Settings) -> str:
         if self._stopping.is_set():
@@ -351,35 +432,51 @@ class PlannerNode(Node):
 
     # --- the worker thread -----------------------------------------------------------------------
     def _solve(self, job: PlanJob, settings: Settings, goal_handle, t0: float) -> Outcome:
-        """Plan ``job`` (in the solver thread), feeding the action and the recorder."""
-        warnings: list[str] = []
-        recorder, recording = None, ''
-        if job.record or settings.record_by_default:
-            recorder, recording = self._open_recorder(job, settings, warnings)
-        last_feedback = -float('inf')
+        """Plan ``job`` (in the solver thread), feeding the action and the recorder.
 
-        def on_snapshot(snapshot: Snapshot) -> None:
-            nonlocal recorder, recording, last_feedback
-            if recorder is not None:
-                try:
-                    recorder.on_snapshot(snapshot)
-                except OSError as exc:
-                    recorder, recording = self._drop_recorder(recorder, exc, warnings)
-            now = time.monotonic()
-            if goal_handle is not None and now - last_feedback >= settings.feedback_period:
-                last_feedback = now
-                goal_handle.publish_feedback(
-                    feedback_from_snapshot(snapshot, now - t0, PlanMotionAction.Feedback)
-                )
-
+        Action feedback: the first and the last snapshot always, those in between at most one
+        per ``feedback_period``, so that a client's progress ends at the final s.
+        """
         def should_stop() -> bool:
             return self._stopping.is_set() or (
                 goal_handle is not None and goal_handle.is_cancel_requested
             )
 
+        if should_stop():  # cancelled (or shut down) just as its turn came: never started
+            return Outcome(PlanResult(success=False, status=PlanStatus.CANCELLED,
+                                      message='cancelled before planning began'), '', [])
+        warnings: list[str] = []
+        recorder, recording = None, ''
+        if job.record or settings.record_by_default:
+            recorder, recording = self._open_recorder(job, settings, warnings)
+        last_feedback = -float('inf')
+        unsent: Snapshot | None = None
+
+        def publish(snapshot: Snapshot, now: float) -> None:
+            goal_handle.publish_feedback(
+                feedback_from_snapshot(snapshot, now - t0, PlanMotionAction.Feedback))
+
+        def on_snapshot(snapshot: Snapshot) -> None:
+            nonlocal recorder, recording, last_feedback, unsent
+            if recorder is not None:
+                try:
+                    recorder.on_snapshot(snapshot)
+                except OSError as exc:
+                    recorder, recording = self._drop_recorder(recorder, exc, warnings)
+            if goal_handle is None:
+                return
+            now = time.monotonic()
+            if now - last_feedback >= settings.feedback_period:
+                last_feedback, unsent = now, None
+                publish(snapshot, now)
+            else:
+                unsent = snapshot
+
         wants_snapshots = recorder is not None or goal_handle is not None
         result = self._process.plan(job.problem, timeout=job.timeout, should_stop=should_stop,
                                     on_snapshot=on_snapshot if wants_snapshots else None)
+        if unsent is not None and not self._stopping.is_set():
+            publish(unsent, time.monotonic())  # the last snapshot, at the final s
         if recorder is not None:
             try:
                 recorder.finish(result)
@@ -399,7 +496,8 @@ class PlannerNode(Node):
             self.get_logger().warning(warnings[-1])
             return None, ''
         try:
-            path = recording_path(Path(settings.recording_dir).expanduser(),
+            # Absolute: a client in another folder (or on another machine's mount) reads it.
+            path = recording_path(Path(settings.recording_dir).expanduser().absolute(),
                                   job.problem.system.name)
             recorder = FlowRecorder(
                 path, job.problem, frame_id=job.frame_id,
@@ -422,19 +520,47 @@ class PlannerNode(Node):
 
     # --- shutdown ------------------------------------------------------------------------------
     def stop(self) -> None:
-        """Stop the running plan (it polls the stop flag, or its process is killed after a grace)
-        and drop the queued ones, then end the solver process; idempotent.
-
-        Waiting callbacks then answer (CANCELLED), so an executor can shut down without hanging.
-        """
+        """Refuse new requests, wake every waiting one (they answer CANCELLED at once, the
+        running plan and the queued alike), drop the queue and kill the solver process (a plan
+        has nothing worth a grace); idempotent and quick."""
         self._stopping.set()
-        self._solver.shutdown(wait=True, cancel_futures=True)
-        self._process.close()
+        if not self._stopped.done():
+            self._stopped.set_result(None)
+        self._solver.shutdown(wait=False, cancel_futures=True)
+        self._process.close(grace=0.0)
+
+    def drain(self, executor, timeout: float = DRAIN_TIMEOUT) -> bool:
+        """After :meth:`stop`: spin ``executor`` until every request and goal in flight has its
+        answer (at most ``timeout`` s); True if all have."""
+        deadline = time.monotonic() + timeout
+        while self._in_flight.count > 0 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        # The answer goes out just after the callback returns: a few more turns send it.
+        for _ in range(3):
+            executor.spin_once(timeout_sec=0.005)
+        return self._in_flight.count == 0
 
     def destroy_node(self) -> None:
         self.stop()
         self._action.destroy()
         super().destroy_node()
+
+
+def _cancel_goal(goal_handle) -> None:
+    """End a goal CANCELED, also one that no client asked to cancel (the node shuts down).
+
+    rclpy's goal handle only takes CANCELED from CANCELING, which only a client's cancel request
+    reaches; the same CANCEL_GOAL event rclpy sends then is sent here first (its private
+    ``_update_state``). With an rclpy that lacks it, the goal is aborted (its result still says
+    CANCELLED).
+    """
+    if not goal_handle.is_cancel_requested:
+        try:
+            goal_handle._update_state(_rclpy.GoalEvent.CANCEL_GOAL)
+        except (AttributeError, RuntimeError):
+            goal_handle.abort()
+            return
+    goal_handle.canceled()
 
 
 def start_all_threads(executor: MultiThreadedExecutor, count: int) -> None:
@@ -484,6 +610,8 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.stop()
+            if executor is not None:
+                node.drain(executor)
         if executor is not None:
             executor.shutdown()
         if node is not None:

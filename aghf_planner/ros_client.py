@@ -1,4 +1,6 @@
-"""``aghf-plan-client``: ask a running planner node for a plan, over the service or the action.
+"""A Python client of the planner node (:class:`PlannerClient`, its answers as :class:`Plan`) and
+``aghf-plan-client``, the command line on top of it: ask a running planner node for a plan, over
+the service or the action.
 
     aghf-plan-client [PROBLEM.yaml | --example NAME] [--action] [--timeout S] [--save plan.json]
                      [--record] [--wait S] [--frame-id F] [--planner /aghf_planner]
@@ -17,13 +19,16 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.action import ActionClient
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
@@ -44,6 +49,8 @@ PROG = 'aghf-plan-client'
 GONE_AFTER = 5.0
 # Seconds between two looks at which servers hold the request (see _Servers).
 SERVER_CHECK_PERIOD = 1.0
+# Seconds past a plan's own time limit that a client waits for its answer.
+ANSWER_MARGIN = 60.0
 
 
 class ClientError(Exception):
@@ -103,8 +110,7 @@ class Progress:
         self.tty = stream.isatty()
         self.count = 0
 
-    def __call__(self, feedback_msg: Any) -> None:
-        fb = feedback_msg.feedback
+    def __call__(self, fb: Any) -> None:
         self.count += 1
         if not self.enabled:
             return
@@ -120,6 +126,7 @@ class Progress:
         if self.enabled and self.tty and self.count:
             self.stream.write('\n')
             self.stream.flush()
+            self.count = 0
 
 
 class _Servers:
@@ -156,100 +163,302 @@ class _Servers:
         return not (self.had_request & self._gids())
 
 
-def _wait(executor: SingleThreadedExecutor, future, is_ready, what: str,
-          limit: float | None, servers: _Servers | None = None) -> Any:
-    """Spin until ``future`` is done; raise if the server leaves the graph (or is replaced by
-    another, see :class:`_Servers`) or time runs out."""
-    start = last_seen = time.monotonic()
-    while not future.done():
-        executor.spin_once(timeout_sec=0.2)
-        now = time.monotonic()
-        if is_ready():
-            last_seen = now
-        elif now - last_seen > GONE_AFTER:
-            raise ClientError(f'the planner node went away while waiting for the {what}', 3)
-        if servers is not None and servers.gone():
-            raise ClientError(f'the planner node went away while waiting for the {what} (it '
-                              'stopped, or was restarted: the request is lost)', 3)
-        if limit is not None and now - start > limit:
-            raise ClientError(f'no {what} from the planner node within {limit:g} s', 3)
-    return future.result()
+@dataclass(frozen=True)
+class Plan:
+    """A planner node's answer (service Response or action Result) as plain numbers and arrays.
+
+    ``time`` (K), ``states`` (K x n) and ``controls`` (K x m) are the control trajectory in true
+    time; ``path_positions`` (K x 3) and ``path_yaw`` (K) the path's poses. ``status`` is the
+    action goal's final status (action_msgs/GoalStatus), None over the service; ``message`` is
+    the answer as received.
+    """
+
+    error_code: int
+    error_msg: str
+    terminal_time: float
+    energy: float
+    endpoint_error: float
+    planning_time: float
+    recording: str
+    frame_id: str
+    state_names: tuple[str, ...]
+    control_names: tuple[str, ...]
+    time: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+    path_time: np.ndarray
+    path_positions: np.ndarray
+    path_yaw: np.ndarray
+    status: int | None = None
+    message: Any = None
+
+    @property
+    def success(self) -> bool:
+        return self.error_code == ErrorCode.NONE
+
+    @property
+    def error_name(self) -> str:
+        return error_name(self.error_code)
+
+    @classmethod
+    def from_answer(cls, answer: Any, status: int | None = None) -> Plan:
+        """The Plan of a PlanMotion Response or Result message."""
+        names = answer.controls
+        if names.points:
+            time_, controls, states = arrays_from_trajectory(answer.controls)
+        else:  # an error answer: no samples (and maybe no names)
+            time_ = np.zeros(0)
+            controls = np.zeros((0, len(names.control_names)))
+            states = np.zeros((0, len(names.state_names)))
+        path_time, positions, yaw = arrays_from_path(answer.path)
+        return cls(
+            error_code=int(answer.error_code), error_msg=answer.error_msg,
+            terminal_time=answer.terminal_time, energy=answer.energy,
+            endpoint_error=answer.endpoint_error, planning_time=answer.planning_time,
+            recording=answer.recording, frame_id=answer.path.header.frame_id,
+            state_names=tuple(answer.controls.state_names),
+            control_names=tuple(answer.controls.control_names),
+            time=time_, states=states, controls=controls,
+            path_time=path_time, path_positions=positions, path_yaw=yaw,
+            status=status, message=answer,
+        )
+
+    @classmethod
+    def rejected(cls, message: str, status: int | None = None) -> Plan:
+        """The Plan of a goal the node rejected (it is busy, or shutting down): BUSY."""
+        return cls.from_answer(PlanMotionAction.Result(
+            error_code=ErrorCode.BUSY, error_msg=message, terminal_time=math.nan,
+            energy=math.nan, endpoint_error=math.nan), status)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data (non-finite numbers as None)."""
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {
+            'success': self.success, 'error_code': self.error_code,
+            'error_name': self.error_name, 'error_msg': self.error_msg,
+            'terminal_time': num(self.terminal_time), 'energy': num(self.energy),
+            'endpoint_error': num(self.endpoint_error), 'planning_time': self.planning_time,
+            'recording': self.recording, 'frame_id': self.frame_id,
+            'state_names': list(self.state_names), 'control_names': list(self.control_names),
+            'time': self.time.tolist(), 'states': self.states.tolist(),
+            'controls': self.controls.tolist(),
+            'path': {'time': self.path_time.tolist(), 'positions': self.path_positions.tolist(),
+                     'yaw': self.path_yaw.tolist()},
+        }
 
 
-def _call_service(node, executor, request, args, limit):
-    client = node.create_client(PlanMotionService, f'{args.planner}/plan')
-    if not client.wait_for_service(timeout_sec=args.wait):
-        raise _unavailable(f'service {args.planner}/plan', args.wait)
-    future = client.call_async(request)
-    servers = _Servers(node, client.service_name)
-    return _wait(executor, future, client.service_is_ready, 'answer', limit, servers)
+# The client's request queues: as deep as the node's (a burst of answers is not dropped).
+CLIENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 
 
-def _call_action(node, executor, goal, args, limit):
-    client = ActionClient(node, PlanMotionAction, f'{args.planner}/plan_motion')
-    if not client.wait_for_server(timeout_sec=args.wait):
-        raise _unavailable(f'action {args.planner}/plan_motion', args.wait)
-    progress = Progress(goal.s_max, enabled=not args.quiet)
-    action = node.resolve_service_name(f'{args.planner}/plan_motion/_action')
-    sent = client.send_goal_async(goal, feedback_callback=progress)
-    handle = _wait(executor, sent, client.server_is_ready, 'goal response', limit,
-                   _Servers(node, f'{action}/send_goal'))
-    if not handle.accepted:
-        raise ClientError(f'{error_name(ErrorCode.BUSY)}: the planner rejected the goal '
-                          '(it is busy); try again later', 1)
-    try:
-        result = handle.get_result_async()
-        answer = _wait(executor, result, client.server_is_ready, 'result', limit,
-                       _Servers(node, f'{action}/get_result'))
-    except KeyboardInterrupt:
-        progress.done()
-        print(f'{PROG}: cancelling ...', file=sys.stderr)
-        cancel = handle.cancel_goal_async()
-        rclpy.spin_until_future_complete(node, cancel, executor=executor, timeout_sec=3.0)
-        raise
-    progress.done()
-    return answer.result
+class PlanTask:
+    """One plan over the action (:meth:`PlannerClient.plan_async`): its feedback as it comes,
+    :meth:`cancel`, and its :class:`Plan` once :meth:`done`."""
+
+    def __init__(self, client: PlannerClient, goal: Any, on_feedback) -> None:
+        self._client = client
+        self._result = None  # future of the result, once accepted
+        self._cancel_wanted = False
+        self._on_feedback = on_feedback
+        self.feedback: list[Any] = []  # every feedback message (s, action_value, elapsed)
+        # The future of the goal handle.
+        self._sent = client.action.send_goal_async(goal, feedback_callback=self._feedback)
+        self._sent.add_done_callback(self._on_response)
+
+    def _feedback(self, message: Any) -> None:
+        self.feedback.append(message.feedback)
+        if self._on_feedback is not None:
+            self._on_feedback(message.feedback)
+
+    def _on_response(self, _sent=None) -> None:
+        """Once accepted: ask for the result (and send a cancel asked for before); idempotent
+        (the done callback runs in a later turn of the executor than the future completes)."""
+        handle = self.goal_handle
+        if handle is not None and handle.accepted and self._result is None:
+            self._result = handle.get_result_async()
+            if self._cancel_wanted:
+                handle.cancel_goal_async()
+
+    @property
+    def goal_handle(self):
+        """The goal handle (None until the node has answered the goal request)."""
+        return self._sent.result() if self._sent.done() else None
+
+    @property
+    def accepted(self) -> bool | None:
+        """True once the node accepted the goal, False if it rejected it (BUSY), None before."""
+        handle = self.goal_handle
+        return None if handle is None else bool(handle.accepted)
+
+    def done(self) -> bool:
+        """True once the answer (or the rejection) is here; spins the client once."""
+        self._client.spin_once(0.0)
+        return self._finished()
+
+    def _finished(self) -> bool:
+        if not self._sent.done():
+            return False
+        self._on_response()
+        return not self.accepted or self._result.done()
+
+    def cancel(self) -> None:
+        """Ask the node to cancel the plan (also before the goal is accepted); the answer then
+        comes as usual, CANCELLED unless the plan had already ended."""
+        self._cancel_wanted = True
+        handle = self.goal_handle
+        if handle is not None and handle.accepted:
+            handle.cancel_goal_async()
+
+    def result(self, timeout: float | None = None) -> Plan:
+        """Spin until the answer is here and return it; ClientError (exit code 3) when the node
+        goes away or ``timeout`` s pass first."""
+        client, name = self._client, self._client.action_name
+        client.wait_for(self._sent, 'goal response', timeout, client.action.server_is_ready,
+                        _Servers(client.node, f'{name}/_action/send_goal'))
+        self._on_response()
+        if not self.accepted:
+            return Plan.rejected(f'{error_name(ErrorCode.BUSY)}: the planner rejected the goal '
+                                 '(it is busy or shutting down); try again later')
+        outcome = client.wait_for(self._result, 'result', timeout, client.action.server_is_ready,
+                                  _Servers(client.node, f'{name}/_action/get_result'))
+        return Plan.from_answer(outcome.result, outcome.status)
 
 
-def _unavailable(what: str, wait: float) -> ClientError:
-    return ClientError(
-        f'the planner node is not available: no {what} within {wait:g} s (is aghf-planner-node '
-        'running, on the same ROS_DOMAIN_ID?)', 3)
+class PlannerClient:
+    """A Python client of a planner node, after nav2_simple_commander's navigator::
+
+        rclpy.init()
+        client = PlannerClient()               # planner '/aghf_planner'
+        client.wait_until_ready(timeout=10)
+        plan = client.plan({'system': 'unicycle', 'start': [0, 0, 0], 'goal': [0, 1, 0]})
+        print(plan.error_name, plan.terminal_time, plan.controls.shape)
+        task = client.plan_async(problem, feedback=lambda f: print(f.s))   # the action
+        task.cancel()                          # or client.cancel()
+        plan = task.result()                   # CANCELLED, or the plan if it ended first
+
+    A problem is a mapping in the problem-file format of ``aghf-plan`` (a system name or
+    definition, start, goal, ... and solver: penalty, grid_points, s_max), or a ready
+    PlanMotion request / goal message. The client has its own node and a single-threaded
+    executor that only its calls spin; call rclpy.init() first.
+    """
+
+    def __init__(self, planner: str = '/aghf_planner', *, node_name: str = 'aghf_plan_client',
+                 node=None) -> None:
+        self.own_node = node is None
+        self.node = rclpy.create_node(node_name) if node is None else node
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.planner = planner
+        self.service = self.node.create_client(PlanMotionService, f'{planner}/plan',
+                                               qos_profile=CLIENT_QOS)
+        self.action = ActionClient(self.node, PlanMotionAction, f'{planner}/plan_motion',
+                                   goal_service_qos_profile=CLIENT_QOS,
+                                   result_service_qos_profile=CLIENT_QOS,
+                                   cancel_service_qos_profile=CLIENT_QOS)
+        self.action_name = self.node.resolve_service_name(f'{planner}/plan_motion')
+        self._task: PlanTask | None = None
+
+    # --- readiness and spinning ----------------------------------------------------------------
+    def wait_until_ready(self, timeout: float = 10.0, *, action: bool = True,
+                         service: bool = True) -> bool:
+        """True once the node's service and action (those asked for) are discovered."""
+        deadline = time.monotonic() + timeout
+        while True:
+            ok = ((not service or self.service.service_is_ready())
+                  and (not action or self.action.server_is_ready()))
+            if ok:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def spin_once(self, timeout: float = 0.05) -> None:
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def wait_for(self, future, what: str, limit: float | None, is_ready=None,
+                 servers: _Servers | None = None) -> Any:
+        """Spin until ``future`` is done; ClientError (code 3) if the server leaves the graph
+        (or is replaced by another, see :class:`_Servers`) or ``limit`` s pass first."""
+        start = last_seen = time.monotonic()
+        while not future.done():
+            self.executor.spin_once(timeout_sec=0.05)
+            now = time.monotonic()
+            if is_ready is None or is_ready():
+                last_seen = now
+            elif now - last_seen > GONE_AFTER:
+                raise ClientError(f'the planner node went away while waiting for the {what}', 3)
+            if servers is not None and servers.gone():
+                raise ClientError(f'the planner node went away while waiting for the {what} '
+                                  '(it stopped, or was restarted: the request is lost)', 3)
+            if limit is not None and now - start > limit:
+                raise ClientError(f'no {what} from the planner node within {limit:g} s', 3)
+        return future.result()
+
+    # --- plans ---------------------------------------------------------------------------------
+    def request(self, problem: Any, kind: type, **fields: Any) -> Any:
+        """The request (or goal) message of ``problem``: a mapping, or a message as it is."""
+        if isinstance(problem, (PlanMotionService.Request, PlanMotionAction.Goal)):
+            return problem
+        return request_from_mapping(problem, kind, **fields)
+
+    def plan(self, problem: Any, *, timeout: float = 0.0, action: bool = False,
+             feedback: Callable[[Any], None] | None = None, wait: float | None = None,
+             **fields: Any) -> Plan:
+        """Plan ``problem`` and return the answer (over the service, or the action).
+
+        ``timeout``: the node's wall-clock limit for this plan (0: the node's default); the
+        client waits for the answer ``wait`` s (default: ``timeout`` + 60 s, or for ever with
+        timeout 0) and raises ClientError (code 3) past it or when the node goes away.
+        ``fields``: frame_id, record (see msg_adapters.request_from_mapping).
+        """
+        limit = wait if wait is not None else (timeout + ANSWER_MARGIN if timeout > 0 else None)
+        if action or feedback is not None:
+            return self.plan_async(problem, timeout=timeout, feedback=feedback,
+                                   **fields).result(limit)
+        request = self.request(problem, PlanMotionService.Request, timeout=timeout, **fields)
+        future = self.service.call_async(request)
+        answer = self.wait_for(future, 'answer', limit, self.service.service_is_ready,
+                               _Servers(self.node, self.service.service_name))
+        return Plan.from_answer(answer)
+
+    def plan_async(self, problem: Any, *, timeout: float = 0.0,
+                   feedback: Callable[[Any], None] | None = None, **fields: Any) -> PlanTask:
+        """Send ``problem`` as an action goal and return its :class:`PlanTask` at once;
+        ``feedback`` gets each feedback message (s, action_value, elapsed) while the task is
+        spun (by its ``done()`` or ``result()``)."""
+        goal = self.request(problem, PlanMotionAction.Goal, timeout=timeout, **fields)
+        self._task = PlanTask(self, goal, feedback)
+        return self._task
+
+    def cancel(self) -> None:
+        """Cancel the last plan sent with :meth:`plan_async` (nothing if there is none)."""
+        if self._task is not None:
+            self._task.cancel()
+
+    def destroy(self) -> None:
+        """Destroy the client's entities (and its node, if it made it)."""
+        self.action.destroy()
+        self.node.destroy_client(self.service)
+        self.executor.shutdown()
+        if self.own_node:
+            self.node.destroy_node()
 
 
+# --- aghf-plan-client --------------------------------------------------------------------------
 def answer_dict(answer: Any) -> dict[str, Any]:
     """The answer (service Response or action Result) as plain JSON-able data."""
-    def num(x: float) -> float | None:
-        return float(x) if math.isfinite(x) else None
-
-    time_, controls, states = arrays_from_trajectory(answer.controls)
-    path_time, positions, yaw = arrays_from_path(answer.path)
-    return {
-        'success': answer.error_code == ErrorCode.NONE,
-        'error_code': int(answer.error_code),
-        'error_name': error_name(answer.error_code),
-        'error_msg': answer.error_msg,
-        'terminal_time': num(answer.terminal_time),
-        'energy': num(answer.energy),
-        'endpoint_error': num(answer.endpoint_error),
-        'planning_time': answer.planning_time,
-        'recording': answer.recording,
-        'frame_id': answer.path.header.frame_id,
-        'state_names': list(answer.controls.state_names),
-        'control_names': list(answer.controls.control_names),
-        'time': time_.tolist(),
-        'states': states.tolist(),
-        'controls': controls.tolist(),
-        'path': {'time': path_time.tolist(), 'positions': positions.tolist(),
-                 'yaw': yaw.tolist()},
-    }
+    return Plan.from_answer(answer).to_dict()
 
 
-def summary(answer: Any) -> str:
+def summary(plan: Plan) -> str:
     """The line a person reads after a plan."""
-    return (f'{error_name(answer.error_code)}: T = {answer.terminal_time:.6g} s  '
-            f'E = {answer.energy:.6g}  endpoint error = {answer.endpoint_error:.3g}  '
-            f'({len(answer.controls.points)} samples, planned in {answer.planning_time:.3f} s)')
+    return (f'{plan.error_name}: T = {plan.terminal_time:.6g} s  '
+            f'E = {plan.energy:.6g}  endpoint error = {plan.endpoint_error:.3g}  '
+            f'({len(plan.time)} samples, planned in {plan.planning_time:.3f} s)')
 
 
 def run(argv: Sequence[str]) -> int:
@@ -263,35 +472,59 @@ def run(argv: Sequence[str]) -> int:
     kind = PlanMotionAction.Goal if args.action else PlanMotionService.Request
     request = request_from_mapping(mapping, kind, timeout=args.timeout, frame_id=args.frame_id,
                                    record=args.record)
-    limit = args.timeout + 60.0 if args.timeout > 0 else None
+    limit = args.timeout + ANSWER_MARGIN if args.timeout > 0 else None
     # Ctrl-C is Python's KeyboardInterrupt, so the action goal can still be cancelled.
     rclpy.init(args=list(argv), signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = rclpy.create_node('aghf_plan_client')
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        call = _call_action if args.action else _call_service
-        answer = call(node, executor, request, args, limit)
-        executor.shutdown()
-        node.destroy_node()
+        client = PlannerClient(args.planner)
+        if not client.wait_until_ready(args.wait, action=args.action, service=not args.action):
+            what = (f'action {args.planner}/plan_motion' if args.action
+                    else f'service {args.planner}/plan')
+            raise ClientError(
+                f'the planner node is not available: no {what} within {args.wait:g} s (is '
+                'aghf-planner-node running, on the same ROS_DOMAIN_ID?)', 3)
+        if args.action:
+            plan = _plan_with_progress(client, request, args, limit)
+        else:
+            plan = client.plan(request, wait=limit)
+        client.destroy()
     finally:
         rclpy.try_shutdown()
     if args.save:
         out = Path(args.save)
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(json.dumps(answer_dict(answer), indent=1))
+            out.write_text(json.dumps(plan.to_dict(), indent=1))
         except OSError as exc:
             raise ClientError(f'--save {out}: {exc.strerror}') from None
-    if answer.error_code in (ErrorCode.NONE, ErrorCode.NOT_CONVERGED):
-        print(summary(answer))
-    if answer.error_code != ErrorCode.NONE:
-        raise ClientError(f'{error_name(answer.error_code)}: {answer.error_msg}', 1)
-    if answer.error_msg:
-        print(f'{PROG}: note: {answer.error_msg}', file=sys.stderr)
-    if answer.recording:
-        print(f'recording: {answer.recording}')
+    if plan.error_code in (ErrorCode.NONE, ErrorCode.NOT_CONVERGED):
+        print(summary(plan))
+    if plan.error_code != ErrorCode.NONE:
+        raise ClientError(f'{plan.error_name}: {plan.error_msg}', 1)
+    if plan.error_msg:
+        print(f'{PROG}: note: {plan.error_msg}', file=sys.stderr)
+    if plan.recording:
+        print(f'recording: {plan.recording}')
     return 0
+
+
+def _plan_with_progress(client: PlannerClient, goal: Any, args: argparse.Namespace,
+                        limit: float | None) -> Plan:
+    """The action's plan with a progress bar; Ctrl-C cancels the goal (and is re-raised)."""
+    progress = Progress(goal.s_max, enabled=not args.quiet)
+    task = client.plan_async(goal, feedback=progress)
+    try:
+        return task.result(limit)
+    except KeyboardInterrupt:
+        progress.done()
+        print(f'{PROG}: cancelling ...', file=sys.stderr)
+        task.cancel()
+        deadline = time.monotonic() + 3.0
+        while not task.done() and time.monotonic() < deadline:
+            client.spin_once(0.05)
+        raise
+    finally:
+        progress.done()
 
 
 def main(argv: Sequence[str] | None = None) -> None:

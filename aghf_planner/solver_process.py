@@ -167,8 +167,9 @@ class SolverProcess:
             self.started += 1
             self._log(f'solver process {self._proc.pid} started')
 
-    def close(self) -> None:
-        """End the process: EOF on its stdin, then SIGKILL after the grace; idempotent."""
+    def close(self, grace: float | None = None) -> None:
+        """End the process: EOF on its stdin, then SIGKILL after ``grace`` s (default: the kill
+        grace; 0 kills at once, as the node does at shutdown); idempotent."""
         with self._lock:
             self._closed = True
             proc = self._proc
@@ -179,7 +180,7 @@ class SolverProcess:
             except OSError:
                 pass
             try:
-                proc.wait(timeout=self._grace)
+                proc.wait(timeout=self._grace if grace is None else grace)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
@@ -218,7 +219,8 @@ class SolverProcess:
                     code = proc.wait()
             self._discard_locked()
         how = f'killed by signal {-code}' if code is not None and code < 0 else f'exit {code}'
-        self._log(f'solver process died ({how})')
+        if not self._closed:  # after close() its end is no news
+            self._log(f'solver process died ({how})')
         self.start()
         return how
 

@@ -141,29 +141,24 @@ def _client(index: int, duration: float, seed: int) -> int:
     line per request: kind, answer (an error code name, or LOST), latency."""
     sys.path.insert(0, str(TEST))
     import rclpy
-    from planner_harness import PlannerClient
+
+    from aghf_planner.ros_client import PlannerClient
 
     rng = random.Random(seed * 1000 + index)
     kinds = list(MIX)
     weights = [MIX[k][0] for k in kinds]
     rclpy.init()
-    client = PlannerClient(f'aghf_soak_client_{index}')
+    client = PlannerClient(node_name=f'aghf_soak_client_{index}')
     try:
-        deadline = time.monotonic() + 60
-        while not (client.service.wait_for_service(timeout_sec=0.5)
-                   and client.action.wait_for_server(timeout_sec=0.5)):
-            if time.monotonic() > deadline:
-                print(json.dumps({'error': 'the planner was not discovered in 60 s'}))
-                return 3
+        if not client.wait_until_ready(60):
+            print(json.dumps({'error': 'the planner was not discovered in 60 s'}))
+            return 3
         end = time.monotonic() + duration
         while time.monotonic() < end:
             kind = rng.choices(kinds, weights)[0]
             request = make_request(kind, rng)
             t0 = time.monotonic()
-            try:
-                answer = _send(client, kind, request)
-            except AssertionError:  # the harness's 'no answer in ... s'
-                answer = 'LOST'
+            answer = _send(client, kind, request)
             print(json.dumps({'client': index, 'kind': kind, 'answer': answer,
                               'latency': time.monotonic() - t0}), flush=True)
         return 0
@@ -173,17 +168,18 @@ def _client(index: int, duration: float, seed: int) -> int:
 
 
 def _send(client, kind: str, request) -> str:
-    from msg_adapters import error_name
+    """The answer's error code name (BUSY for a rejected goal), LOST when none came."""
+    from aghf_planner.ros_client import ClientError
 
-    if MIX[kind][1] == 'service':
-        return error_name(client.call(request, timeout=ANSWER_WITHIN).error_code)
-    handle = client.send_goal(request, timeout=ANSWER_WITHIN)
-    if not handle.accepted:
-        return 'BUSY'  # a goal that finds the planner busy is rejected
-    if kind == 'goal_cancelled':
-        client.result(handle.cancel_goal_async(), timeout=ANSWER_WITHIN)
-    outcome = client.result(handle.get_result_async(), timeout=ANSWER_WITHIN)
-    return error_name(outcome.result.error_code)
+    try:
+        if MIX[kind][1] == 'service':
+            return client.plan(request, wait=ANSWER_WITHIN).error_name
+        task = client.plan_async(request)
+        if kind == 'goal_cancelled':
+            task.cancel()  # sent once the goal is accepted
+        return task.result(ANSWER_WITHIN).error_name
+    except ClientError:  # no answer within ANSWER_WITHIN, or the node went away
+        return 'LOST'
 
 
 # --- the soak (in the parent) --------------------------------------------------------------------

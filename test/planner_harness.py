@@ -10,19 +10,15 @@ import sys
 import time
 from pathlib import Path
 
-import rclpy
-from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
-
 import msg_adapters
-from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
-from aghf_planner import EXAMPLES
+from aghf_planner import EXAMPLES, ros_client
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS_FILE = ROOT / 'config' / 'aghf_planner.yaml'
-SERVICE = '/aghf_planner/plan'
-ACTION = '/aghf_planner/plan_motion'
+PLANNER = '/aghf_planner'
+SERVICE = f'{PLANNER}/plan'
+ACTION = f'{PLANNER}/plan_motion'
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 # About 5 s of planning on an idle machine (penalty 1e5 on 1000 points flows to s ~ 0.9).
@@ -80,20 +76,16 @@ class PlannerProcess:
         return self.process.wait()
 
 
-class PlannerClient:
-    """A client node in the test process: the service, the action, and a spin helper."""
+class PlannerClient(ros_client.PlannerClient):
+    """The package's client (:class:`aghf_planner.ros_client.PlannerClient`) with the tests'
+    helpers: raw futures spun with a bound, asserting that the answer came."""
 
-    def __init__(self, name: str = 'aghf_test_client'):
-        self.node = rclpy.create_node(name)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        self.service = self.node.create_client(PlanMotionService, SERVICE)
-        self.action = ActionClient(self.node, PlanMotionAction, ACTION)
+    def __init__(self, name: str = 'aghf_test_client', planner: str = PLANNER):
+        super().__init__(planner, node_name=name)
 
     def wait_for_planner(self, planner: PlannerProcess, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
-        while not (self.service.wait_for_service(timeout_sec=0.5)
-                   and self.action.wait_for_server(timeout_sec=0.5)):
+        while not self.wait_until_ready(0.5):
             assert planner.alive(), f'the node exited:\n{planner.output()}'
             assert time.monotonic() < deadline, (
                 f'the planner was not discovered in {timeout:g} s:\n{planner.output()}')
@@ -119,8 +111,3 @@ class PlannerClient:
         """The goal handle (accepted or not) of an action goal."""
         return self.result(self.action.send_goal_async(goal, feedback_callback=feedback),
                            timeout)
-
-    def destroy(self) -> None:
-        self.action.destroy()
-        self.executor.shutdown()
-        self.node.destroy_node()
