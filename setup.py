@@ -18,7 +18,9 @@ setup(
     python_requires='>=3.10',
     install_requires=['numpy', 'scipy', 'sympy', 'PyYAML', 'matplotlib'],
     extras_require={
-        'test': ['pytest', 'hypothesis', 'mcap', 'mcap-ros2-support', 'rosbags', 'ruff'],
+        # colcon-common-extensions: test/test_colcon.py builds this repo with colcon.
+        'test': ['pytest', 'hypothesis', 'mcap', 'mcap-ros2-support', 'rosbags', 'ruff',
+                 'colcon-common-extensions'],
         'bench': ['casadi'],
         'mcap': ['mcap', 'mcap-ros2-support'],
     },
@@ -27,12 +29,5 @@ setup(
     maintainer_email='aghf-planner@example.com',
     description='AGHF motion planning for affine control systems with drift, as a ROS 2 service.',
     license='BSD-3-Clause',
-    entry_points={
-        'console_scripts': [
-            'aghf-plan = aghf_planner.cli:main',
-            'aghf-planner-node = aghf_planner.node:main',
-            'aghf-plan-client = aghf_planner.ros_client:main',
-            'aghf-replay = aghf_planner.replay:main',
-        ],
-    },
+    # entry_points: in setup.cfg, where colcon's ament_python_install_package reads them too.
 )

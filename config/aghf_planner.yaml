@@ -1,6 +1,7 @@
 # Parameters of the aghf_planner node, with their defaults (README.md, "Parameters", explains each).
 # Use: aghf-planner-node --ros-args --params-file config/aghf_planner.yaml
-aghf_planner:
+# Keyed /** (every node name, every namespace): a renamed or namespaced node takes it too.
+/**:
   ros__parameters:
     # Request defaults: a request's 0 (or empty frame_id) stands for these.
     default_penalty: 1000.0       # [1e-3, 1e12]

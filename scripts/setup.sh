@@ -5,7 +5,8 @@
 #      editable with its test and bench extras (skipped when the requirement stamp matches);
 #   3. the CMake files of the ROS wheels re-pointed at this machine's Python and numpy headers;
 #   4. the aghf_interfaces package built with plain cmake and installed into the venv prefix
-#      (skipped when its install stamp is newer than its sources and the venv).
+#      (skipped when its install stamp is newer than its sources and the venv);
+#   5. the venv registered as an ament prefix of aghf_planner (share/, lib/aghf_planner).
 # A second run only checks the stamps and takes about a second.
 # Environment: AGHF_PYTHON picks the interpreter the venv is made from (default: python3).
 set -euo pipefail
@@ -39,6 +40,7 @@ ROS_REQUIREMENTS=(
   'ros-jazzy-ament-cmake-pytest==2.5.4'
   'ros-jazzy-python-cmake-module==0.11.1'
   'ros-jazzy-ament-package==0.16.4'
+  'ros-jazzy-ament-index-python==1.8.1'
   'catkin-pkg'
 )
 
@@ -197,6 +199,43 @@ else
   log "aghf_interfaces: installed into $VENV in $((SECONDS - t)) s"
 fi
 
-"$VENV/bin/python" -c 'import rclpy, aghf_interfaces.srv, aghf_interfaces.action' ||
-  die 'rclpy or aghf_interfaces does not import from the venv'
+# --- 5. the venv as an ament prefix ------------------------------------------------------------
+# As colcon's install/ would be: the ament index entry, share/aghf_planner (package.xml, config/,
+# launch/, linked to the repo) and the console scripts in lib/aghf_planner (linked to bin/), so
+# get_package_share_directory('aghf_planner') and ros2 run's lookup work in the venv too.
+"$VENV/bin/python" - "$VENV" "$ROOT" <<'EOF'
+import importlib.metadata
+import os
+import sys
+from pathlib import Path
+
+venv, root = Path(sys.argv[1]), Path(sys.argv[2])
+
+
+def link(target: Path, name: Path) -> None:
+    if name.is_symlink() and os.readlink(name) == str(target):
+        return
+    if name.is_symlink() or name.exists():
+        name.unlink()
+    name.symlink_to(target)
+
+
+index = venv / 'share' / 'ament_index' / 'resource_index' / 'packages'
+index.mkdir(parents=True, exist_ok=True)
+(index / 'aghf_planner').touch()
+share = venv / 'share' / 'aghf_planner'
+share.mkdir(parents=True, exist_ok=True)
+for item in ('package.xml', 'config', 'launch'):
+    link(root / item, share / item)
+scripts = venv / 'lib' / 'aghf_planner'
+scripts.mkdir(parents=True, exist_ok=True)
+for entry in importlib.metadata.distribution('aghf_planner').entry_points:
+    if entry.group == 'console_scripts':
+        link(venv / 'bin' / entry.name, scripts / entry.name)
+EOF
+
+"$VENV/bin/python" -c 'import rclpy, aghf_interfaces.srv, aghf_interfaces.action
+from ament_index_python.packages import get_package_share_directory
+get_package_share_directory("aghf_planner")' ||
+  die 'rclpy, aghf_interfaces or the ament index entry of aghf_planner is missing from the venv'
 log "ready in $((SECONDS - T0)) s (source scripts/env.sh to use the venv)"

@@ -45,17 +45,26 @@ def _die_with_parent():
 
 
 class PlannerProcess:
-    """``python -m aghf_planner.node`` with parameters, its output in ``log``."""
+    """``python -m aghf_planner.node`` (or ``command``) with parameters, its output in ``log``.
 
-    def __init__(self, env, log: Path, params_file: Path | None = None, **parameters):
+    ``namespace`` and ``name`` remap the node's namespace and name (``-r __ns:=``, ``__node:=``).
+    """
+
+    def __init__(self, env, log: Path, params_file: Path | None = None, *,
+                 command: list[str] | None = None, namespace: str | None = None,
+                 name: str | None = None, cwd: Path = ROOT, **parameters):
         self.log = log
-        args = [sys.executable, '-m', 'aghf_planner.node', '--ros-args']
+        args = [*(command or [sys.executable, '-m', 'aghf_planner.node']), '--ros-args']
+        if namespace is not None:
+            args += ['-r', f'__ns:={namespace}']
+        if name is not None:
+            args += ['-r', f'__node:={name}']
         if params_file is not None:
             args += ['--params-file', str(params_file)]
         for name, value in parameters.items():
             args += ['-p', f'{name}:={value}']
         with open(log, 'w') as out:
-            self.process = subprocess.Popen(args, env=env, cwd=ROOT, stdin=subprocess.DEVNULL,
+            self.process = subprocess.Popen(args, env=env, cwd=cwd, stdin=subprocess.DEVNULL,
                                             stdout=out, stderr=subprocess.STDOUT,
                                             preexec_fn=_die_with_parent)
 

@@ -218,7 +218,7 @@ def test_two_concurrent_clients_both_planned_under_queue(client):
 
 def test_the_params_file_holds_every_parameter_at_its_default():
     data = yaml.safe_load(PARAMS_FILE.read_text())
-    assert data == {'aghf_planner': {'ros__parameters': {
+    assert data == {'/**': {'ros__parameters': {
         name: default for name, default, *_ in PARAMETERS}}}
 
 
