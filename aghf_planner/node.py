@@ -17,6 +17,7 @@ Run: ``aghf-planner-node`` or ``python -m aghf_planner.node [--ros-args -p name:
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -25,7 +26,7 @@ import traceback
 from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import rclpy
 import yaml
@@ -70,6 +71,8 @@ BUSY_POLICIES = ('reject', 'queue')
 # Executor threads beyond the ones a full queue can keep waiting: for cancels, BUSY answers,
 # goal requests and parameter services.
 SPARE_THREADS = 4
+# The signals that stop the node (each answers everything in flight first).
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
 # Seconds between two checks of the stop flag while spinning.
 SPIN_PERIOD = 0.05
 # Seconds a waiting request looks again at its goal's cancel flag (cancelled while queued).
@@ -531,19 +534,35 @@ class PlannerNode(Node):
 
     def drain(self, executor, timeout: float = DRAIN_TIMEOUT) -> bool:
         """After :meth:`stop`: spin ``executor`` until every request and goal in flight has its
-        answer (at most ``timeout`` s); True if all have."""
+        answer sent (at most ``timeout`` s); True if all have.
+
+        An answer goes out after its callback returns, in the task that ran it (a goal's result
+        in its execution task): the tasks must have finished too, or destroying the node would
+        cut the sending off ('Failed to send result response').
+        """
         deadline = time.monotonic() + timeout
-        while self._in_flight.count > 0 and time.monotonic() < deadline:
+        while self._in_flight.count > 0 or _tasks_pending(executor):
+            if time.monotonic() > deadline:
+                return False
             executor.spin_once(timeout_sec=0.01)
-        # The answer goes out just after the callback returns: a few more turns send it.
-        for _ in range(3):
-            executor.spin_once(timeout_sec=0.005)
-        return self._in_flight.count == 0
+        return True
 
     def destroy_node(self) -> None:
         self.stop()
         self._action.destroy()
         super().destroy_node()
+
+
+def _tasks_pending(executor) -> bool:
+    """True while a task of ``executor`` (a callback, a goal's execution) has not finished.
+
+    Reads the executor's task list (private in rclpy Jazzy); with an rclpy without it, False.
+    """
+    tasks, lock = getattr(executor, '_tasks', None), getattr(executor, '_tasks_lock', None)
+    if tasks is None or lock is None:
+        return False
+    with lock:
+        return any(not task.done() for task, *_ in tasks)
 
 
 def _cancel_goal(goal_handle) -> None:
@@ -582,24 +601,44 @@ def start_all_threads(executor: MultiThreadedExecutor, count: int) -> None:
             pass
 
 
-def main(args: list[str] | None = None) -> int:
-    """Entry point of ``aghf-planner-node``: spin the node on a MultiThreadedExecutor.
+def main(args: list[str] | None = None) -> NoReturn:
+    """Entry point of ``aghf-planner-node``: run the node, then exit the process.
+
+    The process ends with ``os._exit`` once the node is shut down, every request answered and
+    stdout/stderr flushed: the interpreter's own finalisation would spend another half second
+    unloading sympy and scipy, which a supervisor waiting for the node to stop should not wait for.
+    """
+    code = run(args)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def run(args: list[str] | None = None) -> int:
+    """Spin the node on a MultiThreadedExecutor until SIGINT or SIGTERM; the exit code.
 
     SIGINT and SIGTERM set a stop flag that the spin loop checks every ``SPIN_PERIOD``: rclpy's
     own signal handler (Jazzy 7.1) now and then fails to wake a spinning executor, which left
-    the node running after SIGINT.
+    the node running after SIGINT. At the stop every request and goal in flight is answered
+    CANCELLED (:meth:`PlannerNode.stop`, :meth:`PlannerNode.drain`) before the node goes.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
+    for signum in STOP_SIGNALS:
         signal.signal(signum, lambda *_: stop.set())
+    # Every thread started from here on (DDS's, the executor's, the solver's) inherits a mask
+    # that blocks the stop signals, so they reach the main thread only: delivered to a DDS
+    # thread, a signal interrupts its system call, and now and then the answers sent at the
+    # stop were lost ('Failed to send result response').
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     node = executor = None
     code = 0
     try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = PlannerNode()
         executor = MultiThreadedExecutor(num_threads=node.executor_threads)
         start_all_threads(executor, node.executor_threads)
         executor.add_node(node)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
         while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=SPIN_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -297,9 +297,11 @@ class PlanTask:
     def done(self) -> bool:
         """True once the answer (or the rejection) is here; spins the client once."""
         self._client.spin_once(0.0)
-        return self._finished()
+        return self.finished
 
-    def _finished(self) -> bool:
+    @property
+    def finished(self) -> bool:
+        """True once the answer (or the rejection) is here (without spinning)."""
         if not self._sent.done():
             return False
         self._on_response()

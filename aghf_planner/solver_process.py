@@ -319,6 +319,8 @@ def _child(cancel_fd: int) -> int:
     _die_with_parent()
     # Ctrl-C in a terminal reaches the whole process group: the node stops this process.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The node's threads block its stop signals (aghf_planner.node.run); a child inherits that.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     # The pipes are the protocol's alone: stray output goes to stderr (the node's log).
     inp, out = os.dup(0), os.dup(1)
     os.dup2(2, 1)
