@@ -23,7 +23,8 @@ _aghf_prepend() {
 export AGHF_ROOT="$_aghf_root"
 export VIRTUAL_ENV="$_aghf_venv"
 _aghf_prepend PATH "$_aghf_venv/bin"
-# setup.cfg installs the console scripts where ament (ros2 run) looks: <prefix>/lib/aghf_planner.
+# setup.sh links the console scripts where ament (ros2 run) looks, <prefix>/lib/aghf_planner,
+# and registers the venv as aghf_planner's ament prefix (share/aghf_planner, the ament index).
 _aghf_prepend PATH "$_aghf_venv/lib/aghf_planner"
 
 # The wheels install in the venv prefix itself: Python packages in its site-packages (so no

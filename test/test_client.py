@@ -116,3 +116,21 @@ def test_the_console_script_with_record(ros_env_module, planner):
     assert done.stdout.startswith('NONE: T = 1.41')
     # Recorded, or told why not; the plan stands either way.
     assert 'recording: ' in done.stdout or 'not recorded' in done.stderr
+
+
+def _readme_example() -> str:
+    text = (ROOT / 'README.md').read_text()
+    section = text[text.index('#### From Python: `PlannerClient`'):]
+    return section[section.index('```python\n') + 10:section.index('\n```\n')]
+
+
+def test_the_readmes_planner_client_example_runs(ros_env_module, planner):
+    code = _readme_example()
+    assert 'PlannerClient' in code and len(code.splitlines()) <= 14
+    done = subprocess.run([sys.executable, '-c', code], env=ros_env_module, cwd=ROOT,
+                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr + planner.output()
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith('NONE 1.41') and lines[0].endswith('(100, 1)'), lines[0]
+    feedback = [tuple(map(float, line.split())) for line in lines[1:]]
+    assert len(feedback) >= 2 and feedback[0][0] == 0.0
