@@ -201,22 +201,20 @@ class InFlight:
     """Counts the requests and goals not answered yet, so that shutdown can wait for them."""
 
     def __init__(self) -> None:
-        self._zero = threading.Condition()
+        self._lock = threading.Lock()
         self._count = 0
 
     def enter(self) -> None:
-        with self._zero:
+        with self._lock:
             self._count += 1
 
     def leave(self) -> None:
-        with self._zero:
+        with self._lock:
             self._count -= 1
-            if self._count <= 0:
-                self._zero.notify_all()
 
     @property
     def count(self) -> int:
-        with self._zero:
+        with self._lock:
             return self._count
 
 
@@ -397,11 +395,11 @@ class PlannerNode(Node):
         goal is cancelled before its plan started (it is taken off the queue)."""
         while True:
             wait((future, self._stopped), timeout=QUEUE_POLL, return_when=FIRST_COMPLETED)
+            if future.done():  # a plan that ended as the node stopped still gets its answer
+                return future.result()
             if self._stopped.done():
                 future.cancel()
                 raise Stopping
-            if future.done():
-                return future.result()
             if goal_handle is not None and goal_handle.is_cancel_requested and future.cancel():
                 raise CancelledError
 
