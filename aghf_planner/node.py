@@ -395,11 +395,12 @@ class PlannerNode(Node):
         goal is cancelled before its plan started (it is taken off the queue)."""
         while True:
             wait((future, self._stopped), timeout=QUEUE_POLL, return_when=FIRST_COMPLETED)
-            if future.done():  # a plan that ended as the node stopped still gets its answer
-                return future.result()
+            # Stop first: the running plan's process is killed then, and its outcome says so.
             if self._stopped.done():
                 future.cancel()
                 raise Stopping
+            if future.done():
+                return future.result()
             if goal_handle is not None and goal_handle.is_cancel_requested and future.cancel():
                 raise CancelledError
 
