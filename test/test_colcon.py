@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -18,8 +19,8 @@ from msg_adapters import ErrorCode
 
 COLCON = shutil.which('colcon', path=f'{ROOT / ".venv" / "bin"}{os.pathsep}{os.environ["PATH"]}')
 PAPER_T = 1.4072
-pytestmark = pytest.mark.skipif(COLCON is None,
-                                reason='colcon is not installed (scripts/setup.sh installs it)')
+needs_colcon = pytest.mark.skipif(
+    COLCON is None, reason='colcon is not installed (scripts/setup.sh installs it)')
 
 
 def _sourced(setup: str, env: dict[str, str]) -> dict[str, str]:
@@ -52,6 +53,7 @@ def installed_env(workspace, ros_env_module):
     return _sourced(str(ws / 'install' / 'setup.bash'), ros_env_module)
 
 
+@needs_colcon
 def test_colcon_finds_the_root_package_and_builds_both_ament_packages(workspace):
     ws, listed, log = workspace
     assert listed.split() == ['aghf_planner', 'src/aghf_planner', '(ros.ament_cmake)'], listed
@@ -62,6 +64,7 @@ def test_colcon_finds_the_root_package_and_builds_both_ament_packages(workspace)
     assert (index / 'rosidl_interfaces' / 'aghf_interfaces').is_file()
 
 
+@needs_colcon
 def test_the_install_provides_the_packages_share_files_and_types(workspace, installed_env,
                                                                  tmp_path):
     ws, _, _ = workspace
@@ -99,6 +102,7 @@ def _ros2_run(env: dict[str, str], package: str, executable: str) -> str:
     return path
 
 
+@needs_colcon
 def test_the_installed_node_plans(workspace, installed_env, tmp_path):
     ws, _, _ = workspace
     node_exe = _ros2_run(installed_env, 'aghf_planner', 'aghf-planner-node')
@@ -126,3 +130,18 @@ def test_the_installed_node_plans(workspace, installed_env, tmp_path):
         rclpy.try_shutdown()
         assert node.stop() == 0, node.output()
     assert 'Traceback' not in node.output()
+
+
+def test_the_venv_is_an_ament_prefix_of_aghf_planner(tmp_path):
+    """The venv route too: share files and scripts where ament (and ros2 run) look for them."""
+    venv = ROOT / '.venv'
+    if not (venv / 'bin' / 'python').exists():
+        pytest.skip('not run from the venv of scripts/setup.sh')
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    assert os.path.realpath(get_package_prefix('aghf_planner')) == os.path.realpath(venv)
+    share = get_package_share_directory('aghf_planner')
+    for item in ('package.xml', 'config/aghf_planner.yaml', 'launch/aghf_planner.launch.py'):
+        assert (Path(share) / item).read_bytes() == (ROOT / item).read_bytes(), item
+    for script in ('aghf-planner-node', 'aghf-plan-client', 'aghf-plan', 'aghf-replay'):
+        assert os.access(venv / 'lib' / 'aghf_planner' / script, os.X_OK), script
