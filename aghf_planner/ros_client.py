@@ -203,13 +203,13 @@ class Plan:
     @classmethod
     def from_answer(cls, answer: Any, status: int | None = None) -> Plan:
         """The Plan of a PlanMotion Response or Result message."""
-        names = answer.controls
-        if names.points:
-            time_, controls, states = arrays_from_trajectory(answer.controls)
+        trajectory = answer.controls
+        if trajectory.points:
+            time_, controls, states = arrays_from_trajectory(trajectory)
         else:  # an error answer: no samples (and maybe no names)
             time_ = np.zeros(0)
-            controls = np.zeros((0, len(names.control_names)))
-            states = np.zeros((0, len(names.state_names)))
+            controls = np.zeros((0, len(trajectory.control_names)))
+            states = np.zeros((0, len(trajectory.state_names)))
         path_time, positions, yaw = arrays_from_path(answer.path)
         return cls(
             error_code=int(answer.error_code), error_msg=answer.error_msg,
@@ -262,7 +262,7 @@ class PlanTask:
     def __init__(self, client: PlannerClient, goal: Any, on_feedback) -> None:
         self._client = client
         self._result = None  # future of the result, once accepted
-        self._cancel_wanted = False
+        self._cancel_wanted = self._cancel_sent = False
         self._on_feedback = on_feedback
         self.feedback: list[Any] = []  # every feedback message (s, action_value, elapsed)
         # The future of the goal handle.
@@ -278,10 +278,13 @@ class PlanTask:
         """Once accepted: ask for the result (and send a cancel asked for before); idempotent
         (the done callback runs in a later turn of the executor than the future completes)."""
         handle = self.goal_handle
-        if handle is not None and handle.accepted and self._result is None:
+        if handle is None or not handle.accepted:
+            return
+        if self._result is None:
             self._result = handle.get_result_async()
-            if self._cancel_wanted:
-                handle.cancel_goal_async()
+        if self._cancel_wanted and not self._cancel_sent:
+            self._cancel_sent = True
+            handle.cancel_goal_async()
 
     @property
     def goal_handle(self):
@@ -311,9 +314,7 @@ class PlanTask:
         """Ask the node to cancel the plan (also before the goal is accepted); the answer then
         comes as usual, CANCELLED unless the plan had already ended."""
         self._cancel_wanted = True
-        handle = self.goal_handle
-        if handle is not None and handle.accepted:
-            handle.cancel_goal_async()
+        self._on_response()
 
     def result(self, timeout: float | None = None) -> Plan:
         """Spin until the answer is here and return it; ClientError (exit code 3) when the node
@@ -323,8 +324,8 @@ class PlanTask:
                         _Servers(client.node, f'{name}/_action/send_goal'))
         self._on_response()
         if not self.accepted:
-            return Plan.rejected(f'{error_name(ErrorCode.BUSY)}: the planner rejected the goal '
-                                 '(it is busy or shutting down); try again later')
+            return Plan.rejected('the planner rejected the goal (it is busy or shutting down); '
+                                 'try again later')
         outcome = client.wait_for(self._result, 'result', timeout, client.action.server_is_ready,
                                   _Servers(client.node, f'{name}/_action/get_result'))
         return Plan.from_answer(outcome.result, outcome.status)
