@@ -189,6 +189,7 @@ class Plan:
     path_time: np.ndarray
     path_positions: np.ndarray
     path_yaw: np.ndarray
+    clearance: float = math.nan
     status: int | None = None
     message: Any = None
 
@@ -220,6 +221,8 @@ class Plan:
             control_names=tuple(answer.controls.control_names),
             time=time_, states=states, controls=controls,
             path_time=path_time, path_positions=positions, path_yaw=yaw,
+            # Distance to the nearest obstacle, in answers that carry it (obstacle planning).
+            clearance=float(getattr(answer, 'clearance', math.nan)),
             status=status, message=answer,
         )
 
@@ -240,6 +243,7 @@ class Plan:
             'error_name': self.error_name, 'error_msg': self.error_msg,
             'terminal_time': num(self.terminal_time), 'energy': num(self.energy),
             'endpoint_error': num(self.endpoint_error), 'planning_time': self.planning_time,
+            'clearance': num(self.clearance),
             'recording': self.recording, 'frame_id': self.frame_id,
             'state_names': list(self.state_names), 'control_names': list(self.control_names),
             'time': self.time.tolist(), 'states': self.states.tolist(),
@@ -461,7 +465,8 @@ def summary(plan: Plan) -> str:
     """The line a person reads after a plan."""
     return (f'{plan.error_name}: T = {plan.terminal_time:.6g} s  '
             f'E = {plan.energy:.6g}  endpoint error = {plan.endpoint_error:.3g}  '
-            f'({len(plan.time)} samples, planned in {plan.planning_time:.3f} s)')
+            f'({len(plan.time)} samples, planned in {plan.planning_time:.3f} s)'
+            + (f'  clearance = {plan.clearance:.3g}' if math.isfinite(plan.clearance) else ''))
 
 
 def run(argv: Sequence[str]) -> int:

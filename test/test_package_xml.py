@@ -11,8 +11,9 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 RUN_CODE = ('aghf_planner', 'msg_adapters', 'launch')  # what the package installs and runs
 TEST_CODE = ('test',)
-LOCAL = {'aghf_planner', 'msg_adapters', 'planner_harness', 'conftest', 'soak',
-         'busy_plan_motion_server'}
+# This repo's own modules: its packages, and the test and bench modules one another imports.
+LOCAL = ({'aghf_planner', 'msg_adapters'} | {p.stem for p in (ROOT / 'test').glob('*.py')}
+         | {p.stem for p in (ROOT / 'bench').glob('*.py')})
 # aghf_interfaces is built by this package itself (CMakeLists.txt): no key, no dependency.
 BUILT_HERE = {'aghf_interfaces'}
 
