@@ -18,9 +18,10 @@ setup(
     python_requires='>=3.10',
     install_requires=['numpy', 'scipy', 'sympy', 'PyYAML'],
     extras_require={
-        # The tests cover every extra: recording and replay (mcap), plots (plot).
+        # The tests cover every extra: recording and replay (mcap), plots (plot);
+        # colcon-common-extensions: test/test_colcon.py builds this repo with colcon.
         'test': ['pytest', 'hypothesis', 'ruff', 'mcap', 'mcap-ros2-support', 'rosbags',
-                 'matplotlib'],
+                 'matplotlib', 'colcon-common-extensions'],
         'bench': ['casadi'],
         # FlowRecorder writes with mcap and rosbags' typestore; aghf-replay reads with
         # mcap_ros2's decoder.
@@ -32,12 +33,5 @@ setup(
     maintainer_email='aghf-planner@example.com',
     description='AGHF motion planning for affine control systems with drift, as a ROS 2 service.',
     license='BSD-3-Clause',
-    entry_points={
-        'console_scripts': [
-            'aghf-plan = aghf_planner.cli:main',
-            'aghf-planner-node = aghf_planner.node:main',
-            'aghf-plan-client = aghf_planner.ros_client:main',
-            'aghf-replay = aghf_planner.replay:main',
-        ],
-    },
+    # entry_points: in setup.cfg, where colcon's ament_python_install_package reads them too.
 )

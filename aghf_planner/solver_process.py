@@ -167,8 +167,9 @@ class SolverProcess:
             self.started += 1
             self._log(f'solver process {self._proc.pid} started')
 
-    def close(self) -> None:
-        """End the process: EOF on its stdin, then SIGKILL after the grace; idempotent."""
+    def close(self, grace: float | None = None) -> None:
+        """End the process: EOF on its stdin, then SIGKILL after ``grace`` s (default: the kill
+        grace; 0 kills at once, as the node does at shutdown); idempotent."""
         with self._lock:
             self._closed = True
             proc = self._proc
@@ -179,7 +180,7 @@ class SolverProcess:
             except OSError:
                 pass
             try:
-                proc.wait(timeout=self._grace)
+                proc.wait(timeout=self._grace if grace is None else grace)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
@@ -218,7 +219,8 @@ class SolverProcess:
                     code = proc.wait()
             self._discard_locked()
         how = f'killed by signal {-code}' if code is not None and code < 0 else f'exit {code}'
-        self._log(f'solver process died ({how})')
+        if not self._closed:  # after close() its end is no news
+            self._log(f'solver process died ({how})')
         self.start()
         return how
 
@@ -317,6 +319,8 @@ def _child(cancel_fd: int) -> int:
     _die_with_parent()
     # Ctrl-C in a terminal reaches the whole process group: the node stops this process.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The node's threads block its stop signals (aghf_planner.node.run); a child inherits that.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     # The pipes are the protocol's alone: stray output goes to stderr (the node's log).
     inp, out = os.dup(0), os.dup(1)
     os.dup2(2, 1)
