@@ -6,20 +6,52 @@ names the offending field, the same line the CLI prints and the node answers wit
 
 from __future__ import annotations
 
+import itertools
+import reprlib
+
 SHOWN_CHARACTERS = 40
 SHOWN_ITEMS = 5
+_SCANNED_ITEMS = 1000
+
+# Bounded repr of anything: a few levels, a few items, short strings, so a huge nested value
+# (a YAML alias expansion, a 1e7-element list) costs microseconds to show, never its size.
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = _REPR.maxfrozenset = 4
+_REPR.maxstring = _REPR.maxother = SHOWN_CHARACTERS
+_REPR.maxlong = SHOWN_CHARACTERS
+
+
+def _bounded_text(value: object) -> str:
+    if isinstance(value, str):
+        return value[: 2 * SHOWN_CHARACTERS]
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 128:
+        return f'<an integer of {value.bit_length()} bits>'
+    if isinstance(value, (int, float)):
+        return str(value)
+    try:
+        return _REPR.repr(value)
+    except ValueError:  # an integer inside too long for str()
+        return f'<a {type(value).__name__}>'
 
 
 def shown(value: object) -> str:
-    """User input as it appears in a message: quoted, on one line, at most 40 characters."""
-    text = repr(value if isinstance(value, str) else str(value))
+    """User input as it appears in a message: quoted, on one line, at most 40 characters.
+
+    The input is cut before it is formatted (a string to a few times the shown length, any
+    other value through a bounded repr), so showing costs the same for any size of input.
+    """
+    text = ' '.join(repr(_bounded_text(value)).split())
     return text if len(text) <= SHOWN_CHARACTERS else text[: SHOWN_CHARACTERS - 3] + '...'
 
 
 def shown_list(values) -> str:
-    """The first few of ``values``, each :func:`shown`, comma-separated."""
-    items = sorted(map(str, values))
-    more = f' and {len(items) - SHOWN_ITEMS} more' if len(items) > SHOWN_ITEMS else ''
+    """The first few of ``values``, each :func:`shown`, comma-separated (a bounded number of
+    them looked at: the first 1000)."""
+    items = sorted(str(v)[: 2 * SHOWN_CHARACTERS] if isinstance(v, str) else shown(v)
+                   for v in itertools.islice(values, _SCANNED_ITEMS))
+    total = len(values) if hasattr(values, '__len__') else len(items)
+    more = f' and {total - SHOWN_ITEMS} more' if total > SHOWN_ITEMS else ''
     return ', '.join(shown(v) for v in items[:SHOWN_ITEMS]) + more
 
 

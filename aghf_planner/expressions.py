@@ -23,7 +23,7 @@ from types import MappingProxyType
 import sympy
 from sympy.core.function import Application
 
-from aghf_planner.errors import SystemDefinitionError, UnsafeExpressionError
+from aghf_planner.errors import SystemDefinitionError, UnsafeExpressionError, shown
 
 __all__ = [
     'ALLOWED_FUNCTIONS',
@@ -34,6 +34,7 @@ __all__ = [
     'MAX_LITERAL_DIGITS',
     'RESERVED_NAMES',
     'check_names',
+    'finite_float',
     'parse_expression',
 ]
 
@@ -290,6 +291,24 @@ def _syntax_error(exc: SyntaxError, body: str, line_shift: int, col_shift: int) 
     if len(lines) > 1 or line_shift:
         where = f'line {lineno + line_shift}, {where}'
     return f'syntax error at {where}: {_one_line(exc.msg or "invalid syntax")}'
+
+
+def finite_float(value: object, where: str, error: type[Exception] = SystemDefinitionError
+                 ) -> float:
+    """A plain number (int of any size, float; not a bool) as a finite float, or ``error``.
+
+    An integer beyond a double's range (a 400-digit literal) is refused in one line rather than
+    overflowing; the message shows at most a few dozen characters of the value.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise error(f'{where}: expected a number, got {type(value).__name__}')
+    try:
+        out = float(value)
+    except OverflowError:
+        raise error(f"{where}: {shown(value)} is too large (beyond a double's range)") from None
+    if not math.isfinite(out):
+        raise error(f'{where}: expected a finite number, got {shown(value)}')
+    return out
 
 
 def _parameter_value(name: str, value: object, where: str) -> sympy.Expr:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
+from . import codegen
 from .systems import System, complement_matrix
 
 TAU = 'tau'
@@ -31,19 +32,21 @@ _INTERNAL = '__aghf_'
 class ArrayFunction:
     """A sympy array of expressions compiled to numpy and evaluated at many points at once.
 
-    Only the non-zero entries are compiled (with common-subexpression elimination); the call
+    Only the non-zero entries are compiled (with common-subexpression elimination, under
+    generated names, with the derivatives of abs, sign, min and max taken almost everywhere:
+    :mod:`aghf_planner.codegen`); the call
     returns an array of shape ``(N, *shape)`` for ``N`` points given as the columns of ``args``.
     """
 
     def __init__(self, expressions: Sequence[sympy.Expr], shape: tuple[int, ...], args):
-        flat = list(expressions)
+        flat = [codegen.almost_everywhere(e) for e in expressions]
         nonzero = [(i, e) for i, e in enumerate(flat) if e != 0]
         self.shape = shape
         self.size = int(np.prod(shape))
         self._index = [i for i, _ in nonzero]
         self.nonzero = bool(nonzero)
         self._fn = (
-            sympy.lambdify(args, [e for _, e in nonzero], modules='numpy', cse=True)
+            codegen.lambdify(args, [e for _, e in nonzero], modules='numpy', cse=True)
             if nonzero
             else None
         )
@@ -192,7 +195,7 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
         drift=_with_derivatives(list(h), (len(x),), x),
         fbar_terms=_with_derivatives(list(fbar), fbar.shape, x),
         closed_form=_closed_form(fbar, h, x),
-        dynamics=sympy.lambdify([list(system.symbols), u], list(f_true),
+        dynamics=codegen.lambdify([list(system.symbols), u], list(f_true),
                                 modules=['math', 'numpy']),
     )
 

@@ -14,11 +14,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from .errors import LimitExceededError, ProblemError, shown_list
-from .settings import INTEGRATOR_NAMES, FlowForm, SolverSettings
+from .errors import LimitExceededError, ProblemError, shown, shown_list
+from .expressions import finite_float
+from .settings import SETTING_BOUNDS, SolverSettings
 from .systems import System, get_system
+from .yaml_text import load_user_yaml
 
 PROBLEM_KEYS = frozenset({
     'system', 'start', 'goal', 'start_free', 'goal_free', 'free_terminal_time',
@@ -111,12 +112,7 @@ EXAMPLES: dict[str, dict[str, Any]] = {
 
 
 def _finite(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProblemError(f'{where}: expected a number, got {type(value).__name__}')
-    out = float(value)
-    if not math.isfinite(out):
-        raise ProblemError(f'{where}: expected a finite number, got {value!r}')
-    return out
+    return finite_float(value, where, ProblemError)
 
 
 def _vector(value: Any, length: int, where: str) -> tuple[float, ...]:
@@ -137,7 +133,7 @@ def _mask(value: Any, length: int, where: str) -> tuple[bool, ...]:
     out = []
     for i, v in enumerate(value):
         if not isinstance(v, (bool, np.bool_)):
-            raise ProblemError(f'{where}[{i}]: expected true or false, got {v!r}')
+            raise ProblemError(f'{where}[{i}]: expected true or false, got {shown(v)}')
         out.append(bool(v))
     return tuple(out)
 
@@ -151,61 +147,50 @@ def _positive(value: Any, where: str, upper: float = math.inf) -> float:
     return out
 
 
+def _setting(key: str, value: Any, default: Any) -> Any:
+    """One solver setting checked against its row of SETTING_BOUNDS, before it is converted."""
+    where, bound = f'solver.{key}', SETTING_BOUNDS[key]
+    if isinstance(default, bool):
+        if not isinstance(value, (bool, np.bool_)):
+            raise ProblemError(f'{where}: expected true or false, got {shown(value)}')
+        return bool(value)
+    if isinstance(default, str):
+        if not isinstance(value, str) or value not in bound.choices:
+            raise ProblemError(f'{where}: {shown(value)} is not one of {", ".join(bound.choices)}')
+        return value
+    if isinstance(default, int):
+        integral = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+        if not (integral or (isinstance(value, float) and value.is_integer())):
+            raise ProblemError(f'{where}: expected a whole number, got {shown(value)}')
+    else:
+        value = _finite(value, where)
+    if value > bound.high:
+        raise LimitExceededError(f'{where}: {shown(value)} is over the limit {bound.high:g}')
+    if value < bound.low or (bound.open_low and value == bound.low):
+        relation = 'over' if bound.open_low else 'at least'
+        if bound.low == 0 and bound.open_low:
+            raise ProblemError(f'{where}: must be positive, got {shown(value)}')
+        raise ProblemError(f'{where}: must be {relation} {bound.low:g}, got {shown(value)}')
+    return int(value) if isinstance(default, int) else float(value)
+
+
 def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
     if value is None:
         value = {}
     if not isinstance(value, Mapping):
         raise ProblemError('solver: expected a mapping of settings')
     defaults = SolverSettings()
-    known = set(defaults.as_dict())
-    unknown = set(map(str, value)) - known
+    known = defaults.as_dict()
+    unknown = [k for k in value if not isinstance(k, str) or k not in known]
     if unknown:
-        raise ProblemError(
-            f'solver: unknown setting(s) {", ".join(repr(k[:40]) for k in sorted(unknown)[:5])}; '
-            f'allowed: {", ".join(sorted(known))}'
-        )
-    out: dict[str, Any] = {}
-    for key, val in value.items():
-        where = f'solver.{key}'
-        default = getattr(defaults, key)
-        if isinstance(default, bool):
-            if not isinstance(val, bool):
-                raise ProblemError(f'{where}: expected true or false')
-            out[key] = val
-        elif isinstance(default, int):
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)):
-                if not (isinstance(val, float) and val.is_integer()):
-                    raise ProblemError(f'{where}: expected a whole number, got {val!r}')
-            out[key] = int(val)
-            if out[key] < (0 if key == 'snapshots' else 1):
-                raise ProblemError(f'{where}: must be positive, got {out[key]}')
-        elif isinstance(default, float):
-            out[key] = _positive(val, where)
-        else:
-            out[key] = val
-    settings = replace(defaults, **out)
-    if settings.form not in {f.value for f in FlowForm}:
-        raise ProblemError(
-            f"solver.form: {settings.form!r} is not one of {', '.join(f.value for f in FlowForm)}"
-        )
-    if settings.integrator not in INTEGRATOR_NAMES:
-        raise ProblemError(
-            f'solver.integrator: {settings.integrator!r} is not one of '
-            f'{", ".join(INTEGRATOR_NAMES)}'
-        )
-    if settings.grid_points < 3:
-        raise ProblemError(f'solver.grid_points: at least 3, got {settings.grid_points}')
-    if settings.grid_points > limits.max_grid_points:
-        raise LimitExceededError(
-            f'solver.grid_points: {settings.grid_points} is over the limit '
-            f'{limits.max_grid_points}'
-        )
-    if settings.s_max > limits.max_s_max:
-        raise LimitExceededError(f'solver.s_max: {settings.s_max:g} is over the limit '
-                                 f'{limits.max_s_max:g}')
-    if settings.penalty > limits.max_penalty:
-        raise LimitExceededError(f'solver.penalty: {settings.penalty:g} is over the limit '
-                                 f'{limits.max_penalty:g}')
+        raise ProblemError(f'solver: unknown setting(s) {shown_list(unknown)}; '
+                           f'allowed: {", ".join(sorted(known))}')
+    settings = replace(defaults, **{k: _setting(k, v, known[k]) for k, v in value.items()})
+    for key, limit in (('grid_points', limits.max_grid_points), ('s_max', limits.max_s_max),
+                       ('penalty', limits.max_penalty)):
+        if getattr(settings, key) > limit:
+            raise LimitExceededError(
+                f'solver.{key}: {getattr(settings, key):g} is over the limit {limit:g}')
     return settings
 
 
@@ -304,12 +289,5 @@ def read_problem_file(path: str | os.PathLike) -> Any:
 
 
 def parse_yaml(text: str, where: str = 'problem') -> Any:
-    """Parse YAML text safely (``yaml.safe_load``: plain data only, no Python objects)."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-        raise ProblemError(f'{where}: invalid YAML{at}') from None
-    except RecursionError:
-        raise ProblemError(f'{where}: the YAML is nested too deeply') from None
+    """Parse YAML text safely: plain data only, YAML 1.2 floats, bounded alias expansion."""
+    return load_user_yaml(text, where)

@@ -39,3 +39,34 @@ class SolverSettings:
     def as_dict(self) -> dict[str, Any]:
         """The settings as a plain mapping (for plan.json and the recording)."""
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class Bound:
+    """The values a setting may take: a closed range (``low`` excluded when ``open_low``), or
+    ``choices`` for a string setting; the type is the default's (bool, int, float or str)."""
+
+    low: float = 0.0
+    high: float = 0.0
+    open_low: bool = False
+    choices: tuple[str, ...] = ()
+
+
+SETTING_BOUNDS: dict[str, Bound] = {
+    'penalty': Bound(0.0, 1e12, open_low=True),
+    'grid_points': Bound(3, 100_000),
+    's_max': Bound(0.0, 1e6, open_low=True),
+    'form': Bound(choices=tuple(f.value for f in FlowForm)),
+    'integrator': Bound(choices=INTEGRATOR_NAMES),
+    'rtol': Bound(0.0, 1.0, open_low=True),
+    'atol': Bound(0.0, 1e6, open_low=True),
+    'settle_tol': Bound(0.0, 1e12, open_low=True),
+    'polish': Bound(),
+    'polish_tol': Bound(0.0, 1.0, open_low=True),
+    'polish_max_iter': Bound(1, 10_000),
+    'endpoint_tolerance': Bound(0.0, 1e6, open_low=True),
+    'substeps': Bound(1, 64),
+    'snapshots': Bound(0, 10_000),
+}
+"""One row per :class:`SolverSettings` field, checked (by ``problem``) before the value is used:
+a new setting gets its bound by adding a row here (a test checks every field has one)."""

@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 import sympy
 
+from . import codegen
 from .errors import SystemDefinitionError, UnknownSystemError, shown, shown_list
-from .expressions import check_names, parse_expression
+from .expressions import check_names, finite_float, parse_expression
 
 SYSTEM_KEYS = frozenset(
     {'name', 'states', 'controls', 'parameters', 'drift', 'inputs', 'complement', 'pose'}
@@ -194,12 +195,10 @@ def _parameters(value: Any, where: str, allowed: set[str] | None = None) -> dict
     for key, val in _check_mapping(value, f'{where}.parameters').items():
         if allowed is not None and key not in allowed:
             raise SystemDefinitionError(
-                f'{where}.parameters: unknown parameter {key!r}; '
+                f'{where}.parameters: unknown parameter {shown(key)}; '
                 f'allowed: {", ".join(sorted(allowed)) or "none"}'
             )
-        if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
-            raise SystemDefinitionError(f'{where}.parameters.{key}: expected a finite number')
-        out[str(key)] = float(val)
+        out[str(key)] = finite_float(val, f'{where}.parameters.{shown(key)[1:-1]}')
     return out
 
 
@@ -261,7 +260,7 @@ def complement_columns(system: System, x0: np.ndarray) -> tuple[int, ...]:
 @functools.lru_cache(maxsize=64)
 def _inputs_function(system: System):
     """F(x) compiled to numpy, for the numeric choice of the complement at the start."""
-    return sympy.lambdify(system.symbols, sympy.Matrix(system.inputs), modules='numpy')
+    return codegen.lambdify(list(system.symbols), sympy.Matrix(system.inputs))
 
 
 def complement_matrix(system: System, columns: tuple[int, ...]) -> sympy.Matrix:
