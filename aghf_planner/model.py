@@ -201,15 +201,17 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
 
 
 SYMBOLIC_INVERSE_ENTRIES = 1
-"""F_bar is inverted symbolically when at most this many entries per row, on average, depend
-on the state (constant F_bar, or the free-time augmentation's column F a): beyond that the
-inverse's expressions grow too fast."""
+"""F_bar is inverted symbolically when its entries depend on at most this many states per row,
+on average (counting each state an entry depends on: constant F_bar, the free-time
+augmentation's column F a, a column whose entries each depend on one state): beyond that the
+inverse's expressions, and their second derivatives, grow too fast (bench/bench_derivation.py:
+one column whose entries all depend on every state took 26 s at n = 8 in closed form)."""
 
 
 def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     """``w``, ``(w, dw/dz)`` and ``d2w/dz2`` from the symbolic inverse, or None (see above)."""
     dim = len(x)
-    varying = sum(1 for e in fbar if e.free_symbols)
+    varying = sum(len(e.free_symbols) for e in fbar)
     if varying > SYMBOLIC_INVERSE_ENTRIES * dim:
         return None
     v = [sympy.Symbol(f'{_INTERNAL}v{i}', real=True) for i in range(dim)]
@@ -224,12 +226,25 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     )
 
 
+def _gradient(expr: sympy.Expr, x: list[sympy.Symbol]) -> list[sympy.Expr]:
+    """The derivatives of ``expr`` in each of ``x``; those it does not depend on are 0 at once
+    (a dense system's Hessians are mostly zero entries, and sympy's diff has a cost per call)."""
+    depends = expr.free_symbols if expr != 0 else set()
+    return [sympy.diff(expr, xi) if xi in depends else sympy.S.Zero for xi in x]
+
+
 def _with_derivatives(entries: list[sympy.Expr], shape: tuple[int, ...], x: list[sympy.Symbol]
                       ) -> tuple[ArrayFunction, ArrayFunction, ArrayFunction]:
     """Entries (a flattened array of ``shape``) and their first and second derivatives in x."""
-    d1 = [[sympy.diff(e, xi) for xi in x] for e in entries]
-    d2 = [[[sympy.diff(e1, xj) for xj in x] for e1 in row] for row in d1]
     dim = len(x)
+    d1 = [_gradient(e, x) for e in entries]
+    d2 = []
+    for row in d1:  # the Hessian of an entry is symmetric: differentiate each pair once
+        hessian = [[sympy.S.Zero] * dim for _ in range(dim)]
+        for k, dk in enumerate(row):
+            for j, value in enumerate(_gradient(dk, x[k:]), start=k):
+                hessian[k][j] = hessian[j][k] = value
+        d2.append(hessian)
     return (
         ArrayFunction(entries, shape, x),
         ArrayFunction([e for row in d1 for e in row], (*shape, dim), x),

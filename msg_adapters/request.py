@@ -46,6 +46,8 @@ class RequestLimits:
 
     max_definition_length: int = 100_000
     max_timeout: float = 86_400.0
+    max_name_length: int = 256
+    """``system`` (a built-in's name) and ``frame_id``: a ROS name or frame is far shorter."""
 
 
 @dataclass(frozen=True)
@@ -103,17 +105,13 @@ def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults()
     states), then the core's validation. Raises the core's :class:`ProblemError` (or a
     subclass; :class:`LimitExceededError` for a limit) naming the offending field.
     """
+    _check_fields_first(request, limits, wire)
     timeout = float(request.timeout)
     if not math.isfinite(timeout) or timeout < 0:
         raise ProblemError(f'timeout: must be positive (or 0 for the node default), got {timeout}')
     if timeout > wire.max_timeout:
         raise LimitExceededError(
             f'timeout: {timeout:g} s is over the limit max_timeout = {wire.max_timeout:g} s')
-    length = len(request.system_definition)
-    if length > wire.max_definition_length:
-        raise LimitExceededError(
-            f'system_definition: {length} characters is over the limit '
-            f'max_definition_length = {wire.max_definition_length}')
     mapping = problem_mapping(request, defaults)
     _check_limits_first(mapping, limits)
     problem = load_problem(mapping, limits)
@@ -124,6 +122,27 @@ def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults()
         frame_id=request.frame_id or defaults.frame_id,
         record=bool(request.record),
     )
+
+
+ARRAY_FIELDS = ('start', 'goal', 'start_free', 'goal_free', 'initial_scale')
+
+
+def _check_fields_first(request: Any, limits: Limits, wire: RequestLimits) -> None:
+    """Every string and array field of a request against its bound, before any is read: the
+    node answers a request over one at the cost of a few len() calls, whatever else it holds."""
+    strings = (('system_definition', wire.max_definition_length, 'max_definition_length'),
+               ('system', wire.max_name_length, 'max_name_length'),
+               ('frame_id', wire.max_name_length, 'max_name_length'))
+    for name, limit, label in strings:
+        length = len(getattr(request, name))
+        if length > limit:
+            raise LimitExceededError(
+                f'{name}: {length} characters is over the limit {label} = {limit}')
+    for name in ARRAY_FIELDS:
+        length = len(getattr(request, name))
+        if length > limits.max_dimension:
+            raise LimitExceededError(f'{name}: {length} values is over the limit '
+                                     f'max_state_dimension = {limits.max_dimension}')
 
 
 def _check_limits_first(mapping: Mapping[str, Any], limits: Limits) -> None:

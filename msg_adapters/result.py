@@ -33,6 +33,10 @@ def one_line(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
     return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
+INT32_MAX = 2**31 - 1
+"""builtin_interfaces Time and Duration hold their seconds in an int32: 2**31 - 1 at most."""
+
+
 def _time_ns(stamp: Time) -> int:
     return int(stamp.sec) * NS + int(stamp.nanosec)
 
@@ -42,8 +46,32 @@ def _time(ns: int) -> Time:
 
 
 def _duration(seconds: float) -> Duration:
-    ns = int(round(seconds * NS))
+    ns = _seconds_ns(seconds)
     return Duration(sec=ns // NS, nanosec=ns % NS)
+
+
+def _seconds_ns(seconds: float) -> int:
+    """``seconds`` in integer nanoseconds (a Python int: exact, never wrapping)."""
+    return int(round(float(seconds) * NS))
+
+
+def unstampable(time: np.ndarray, stamp: Time) -> str:
+    """Why a plan over ``time`` (true seconds) cannot be stamped from ``stamp``, or ''.
+
+    Every pose's stamp (``stamp`` + t) and every point's ``time_from_start`` must fit the int32
+    seconds of builtin_interfaces; past that they would wrap and go backwards.
+    """
+    if not len(time):
+        return ''
+    last = float(np.max(time))
+    if not math.isfinite(last) or not math.isfinite(float(np.min(time))) or np.min(time) < 0:
+        return 'the times of the plan are not finite and non-negative'
+    room = min(INT32_MAX, INT32_MAX - int(stamp.sec))
+    if last >= room:
+        return (f'the terminal time of the plan, T = {last:.4g} s, cannot be stamped (stamps and '
+                f'time_from_start hold int32 seconds: at most {room:.4g} s from now); no path '
+                f'or trajectory returned; try a smaller terminal_time or initial_scale')
+    return ''
 
 
 def duration_seconds(duration: Duration) -> float:
@@ -76,7 +104,7 @@ def path_from_result(result: PlanResult, pose_map: Mapping[str, str], frame_id: 
     for t, x in zip(result.time, result.states, strict=True):
         pose = PoseStamped()
         pose.header.frame_id = frame_id
-        pose.header.stamp = _time(start_ns + int(round(float(t) * NS)))
+        pose.header.stamp = _time(start_ns + _seconds_ns(t))
         position = pose.pose.position
         for key in ('x', 'y', 'z'):
             if key in index:
@@ -116,6 +144,9 @@ def fill_answer(answer: Any, result: PlanResult, *, pose_map: Mapping[str, str],
     """
     code = error_code_for(result.status)
     notes = [] if result.status == 0 else [result.message]
+    refusal = unstampable(result.time, stamp)
+    if refusal:
+        code, notes = ErrorCode.SOLVER_FAILED, [*notes, refusal]
     answer.error_code = int(code)
     answer.error_msg = one_line('; '.join([*notes, *warnings]))
     answer.terminal_time = float(result.terminal_time)
@@ -123,7 +154,7 @@ def fill_answer(answer: Any, result: PlanResult, *, pose_map: Mapping[str, str],
     answer.endpoint_error = float(result.endpoint_error)
     answer.planning_time = float(result.solve_seconds)
     answer.recording = recording
-    if len(result.time):
+    if len(result.time) and not refusal:
         answer.path = path_from_result(result, pose_map, frame_id, stamp)
         answer.controls = trajectory_from_result(result, frame_id, stamp)
     return answer
