@@ -201,9 +201,10 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
 
 
 SYMBOLIC_INVERSE_ENTRIES = 1
-"""F_bar is inverted symbolically when its entries depend on at most this many states per row,
-on average (counting each state an entry depends on: constant F_bar, the free-time
-augmentation's column F a, a column whose entries each depend on one state): beyond that the
+"""F_bar is inverted symbolically when its entries depend on at most this many of the system's
+states per row, on average (counting each state an entry depends on, the free-time
+augmentation's a not counted: constant F_bar, a column whose entries each depend on one
+state, and its augmentation F a): beyond that the
 inverse's expressions, and their second derivatives, grow too fast (bench/bench_derivation.py:
 one column whose entries all depend on every state took 26 s at n = 8 in closed form)."""
 
@@ -211,7 +212,7 @@ one column whose entries all depend on every state took 26 s at n = 8 in closed 
 def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     """``w``, ``(w, dw/dz)`` and ``d2w/dz2`` from the symbolic inverse, or None (see above)."""
     dim = len(x)
-    varying = sum(len(e.free_symbols) for e in fbar)
+    varying = sum(1 for e in fbar for xi in e.free_symbols if not xi.name.startswith(_INTERNAL))
     if varying > SYMBOLIC_INVERSE_ENTRIES * dim:
         return None
     v = [sympy.Symbol(f'{_INTERNAL}v{i}', real=True) for i in range(dim)]

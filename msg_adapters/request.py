@@ -48,6 +48,8 @@ class RequestLimits:
     max_timeout: float = 86_400.0
     max_name_length: int = 256
     """``system`` (a built-in's name) and ``frame_id``: a ROS name or frame is far shorter."""
+    max_array_length: int = 1024
+    """``start``, ``goal``, the masks and ``initial_scale``: far above any state dimension."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,7 @@ def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults()
     states), then the core's validation. Raises the core's :class:`ProblemError` (or a
     subclass; :class:`LimitExceededError` for a limit) naming the offending field.
     """
-    _check_fields_first(request, limits, wire)
+    _check_fields_first(request, wire)
     timeout = float(request.timeout)
     if not math.isfinite(timeout) or timeout < 0:
         raise ProblemError(f'timeout: must be positive (or 0 for the node default), got {timeout}')
@@ -127,7 +129,7 @@ def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults()
 ARRAY_FIELDS = ('start', 'goal', 'start_free', 'goal_free', 'initial_scale')
 
 
-def _check_fields_first(request: Any, limits: Limits, wire: RequestLimits) -> None:
+def _check_fields_first(request: Any, wire: RequestLimits) -> None:
     """Every string and array field of a request against its bound, before any is read: the
     node answers a request over one at the cost of a few len() calls, whatever else it holds."""
     strings = (('system_definition', wire.max_definition_length, 'max_definition_length'),
@@ -140,9 +142,9 @@ def _check_fields_first(request: Any, limits: Limits, wire: RequestLimits) -> No
                 f'{name}: {length} characters is over the limit {label} = {limit}')
     for name in ARRAY_FIELDS:
         length = len(getattr(request, name))
-        if length > limits.max_dimension:
+        if length > wire.max_array_length:
             raise LimitExceededError(f'{name}: {length} values is over the limit '
-                                     f'max_state_dimension = {limits.max_dimension}')
+                                     f'max_array_length = {wire.max_array_length}')
 
 
 def _check_limits_first(mapping: Mapping[str, Any], limits: Limits) -> None:
