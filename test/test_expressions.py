@@ -82,7 +82,7 @@ def value_at(expr, point):
         ('asin(x) + acos(y) + atan(theta)', sympy.asin(x) + sympy.acos(y) + sympy.atan(theta)),
         ('asinh(x) + acosh(y) + atanh(theta)',
          sympy.asinh(x) + sympy.acosh(y) + sympy.atanh(theta)),
-        ('abs(x) + sign(y)', sympy.Abs(x) + sympy.sign(y)),
+        ('abs(x) + abs(y)', sympy.Abs(x) + sympy.Abs(y)),
         ('min(x, 1) + max(y, theta, -1)', sympy.Min(x, 1) + sympy.Max(y, theta, -1)),
         ('(x + y)*(x - y)', (x + y) * (x - y)),
         ('x - x', sympy.Integer(0)),
@@ -129,7 +129,6 @@ def test_valid_expression_equals_hand_built_reference(text, reference):
         ('log(8, 2) * x', lambda x, y: 3 * x),
         ('sqrt(x)', lambda x, y: math.sqrt(x)),
         ('abs(y)', lambda x, y: abs(y)),
-        ('sign(y) + sign(x)', lambda x, y: -1.0 + 1.0),
         ('min(x, y)', lambda x, y: min(x, y)),
         ('max(x, y, 0.5, -x)', lambda x, y: max(x, y, 0.5, -x)),
         ('sin(1) * x', lambda x, y: math.sin(1) * x),
@@ -143,7 +142,7 @@ def test_whitelisted_function_matches_math_module(text, reference):
 
 def test_every_whitelisted_function_is_covered_by_a_math_reference():
     covered = {'sin', 'cos', 'tan', 'asin', 'acos', 'atan', 'atan2', 'sinh', 'cosh', 'tanh',
-               'asinh', 'acosh', 'atanh', 'exp', 'log', 'sqrt', 'abs', 'sign', 'min', 'max'}
+               'asinh', 'acosh', 'atanh', 'exp', 'log', 'sqrt', 'abs', 'min', 'max'}
     assert set(ALLOWED_FUNCTIONS) == covered
 
 
