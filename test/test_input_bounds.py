@@ -1,0 +1,127 @@
+"""Bounds on input, checked before anything is expanded, echoed or allocated: the YAML loader
+(YAML 1.2 floats, alias expansion, number length), the echo helper, the solver settings' table
+and the request fields."""
+import dataclasses
+import datetime
+import time
+
+import pytest
+
+from aghf_interfaces.srv import PlanMotion as PlanMotionService
+from aghf_planner import EXAMPLES, load_problem
+from aghf_planner.errors import LimitExceededError, ProblemError, shown, shown_list
+from aghf_planner.problem import parse_yaml
+from aghf_planner.settings import SETTING_BOUNDS, SolverSettings
+from aghf_planner.yaml_text import MAX_EXPANDED_NODES
+from msg_adapters import job_from_request, request_from_mapping
+
+
+@pytest.mark.parametrize('text, value', [
+    ('1e4', 1e4), ('1e-3', 1e-3), ('2E+1', 20.0), ('-2.5e-1', -0.25), ('.5', 0.5), ('1.', 1.0),
+    ('1.0e+4', 1e4), ('1_000.5', 1000.5), ('10', 10), ('-7', -7), ('0x10', 16), ('1_000', 1000),
+    ('.inf', float('inf')), ('yes', True), ('null', None), ('1e', '1e'), ('e4', 'e4'),
+    ('1e4x', '1e4x'), ('2001-12-14', datetime.date(2001, 12, 14)), ('"1e4"', '1e4'),
+])
+def test_scalars_resolve_as_yaml_1_2_floats_and_1_1_otherwise(text, value):
+    parsed = parse_yaml(f'v: {text}')['v']
+    assert parsed == value and type(parsed) is type(value)
+
+
+def test_the_readmes_penalty_1e4_is_a_number():
+    problem = load_problem(parse_yaml('system: unicycle\nstart: [0, 0, 0]\ngoal: [0, 1, 0]\n'
+                                      'terminal_time: 2\nsolver: {penalty: 1e4}\n'))
+    assert problem.solver.penalty == 1e4
+
+
+def test_a_few_aliases_are_fine_and_an_expansion_over_the_bound_is_refused():
+    assert parse_yaml('a: &x [1, 2]\nb: *x\n') == {'a': [1, 2], 'b': [1, 2]}
+    levels = ['l0: &l0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]']
+    levels += [f'l{i}: &l{i} [' + ', '.join([f'*l{i - 1}'] * 10) + ']' for i in range(1, 6)]
+    assert 10**6 > MAX_EXPANDED_NODES
+    t0 = time.monotonic()
+    with pytest.raises(ProblemError, match='aliases followed'):
+        parse_yaml('\n'.join(levels))
+    assert time.monotonic() - t0 < 5
+
+
+@pytest.mark.parametrize('text, match', [
+    ('v: ' + '9' * 401, 'characters'), ('a: &a [*a]', 'recursive'), ('[' * 100_000, 'YAML'),
+    ('\x84', 'invalid YAML'),
+])
+def test_unbounded_yaml_is_one_line(text, match):
+    with pytest.raises(ProblemError, match=match) as info:
+        parse_yaml(text)
+    assert '\n' not in str(info.value) and len(str(info.value)) < 300
+
+
+def _dag(depth):
+    """A list that refers to itself 2**depth times over: small in memory, huge to repr."""
+    node = ['x' * 1000]
+    for _ in range(depth):
+        node = [node, node]
+    return node
+
+
+@pytest.mark.parametrize('make', [lambda: _dag(60), lambda: 'y' * 10**7, lambda: 10**5000,
+                                  lambda: {i: i for i in range(10**5)}, lambda: 'a\nb\rc'],
+                         ids=['dag', 'long string', 'huge int', 'big dict', 'newlines'])
+def test_shown_is_bounded_before_formatting(make):
+    value = make()
+    t0 = time.monotonic()
+    text = shown(value)
+    assert time.monotonic() - t0 < 0.5
+    assert len(text) <= 40 and '\n' not in text and '\r' not in text
+
+
+def test_shown_list_looks_at_a_bounded_number_of_values():
+    text = shown_list(str(i) * 1000 for i in range(10**5))
+    assert len(text) < 400
+
+
+def test_every_solver_setting_has_a_bound():
+    assert set(SETTING_BOUNDS) == {f.name for f in dataclasses.fields(SolverSettings)}
+    defaults = SolverSettings()
+    for name, bound in SETTING_BOUNDS.items():  # every default lies within its own bound
+        value = getattr(defaults, name)
+        if isinstance(value, str):
+            assert value in bound.choices
+        elif not isinstance(value, bool):
+            assert bound.low <= value <= bound.high, name
+
+
+@pytest.mark.parametrize('name', [n for n, b in SETTING_BOUNDS.items()
+                                  if not b.choices and b.high])
+def test_every_numeric_setting_over_its_bound_is_refused_naming_it(name):
+    bound = SETTING_BOUNDS[name]
+    whole = isinstance(getattr(SolverSettings(), name), int)
+    over = int(bound.high) + 1 if whole else bound.high * 2
+    with pytest.raises(LimitExceededError, match=f'solver.{name}'):
+        load_problem({**EXAMPLES['parallel_parking'], 'solver': {name: over}})
+    with pytest.raises(ProblemError, match=f'solver.{name}'):
+        load_problem({**EXAMPLES['parallel_parking'], 'solver': {name: [1]}})
+
+
+def _request(**fields):
+    request = request_from_mapping(EXAMPLES['parallel_parking'], PlanMotionService.Request)
+    for name, value in fields.items():
+        setattr(request, name, value)
+    return request
+
+
+@pytest.mark.parametrize('field, value', [
+    ('frame_id', 'f' * 257), ('system', 's' * 257), ('start', [0.0] * 1025),
+    ('goal_free', [False] * 1025), ('initial_scale', [1.0] * 1025),
+])
+def test_every_request_field_over_its_bound_is_refused_first(field, value):
+    request = _request(**{field: value}, system_definition='{states: [__import__]}')
+    with pytest.raises(LimitExceededError, match=field):
+        job_from_request(request)
+
+
+def test_a_request_reads_numbers_as_people_write_them():
+    text = ('{states: [p, v], controls: [u], parameters: {k: 2E+1, c: 1e-3}, drift: [v, 0], '
+            'inputs: [[0], ["k*c"]]}')
+    request = _request(system_definition=text, start=[0.0, 0.0], goal=[1.0, 0.0],
+                       free_terminal_time=False, initial_scale=[])
+    job = job_from_request(request)
+    assert job.problem.system.inputs[1][0] == pytest.approx(0.02)
