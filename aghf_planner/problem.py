@@ -26,6 +26,8 @@ PROBLEM_KEYS = frozenset({
     'terminal_time', 'initial_scale', 'solver', 'initial_curve', 'name',
 })
 MAX_FILE_BYTES = 1_000_000
+MAX_NAME_LENGTH = 256
+"""A problem's and a system's name: recorded and echoed, and never long."""
 
 
 @dataclass(frozen=True)
@@ -227,7 +229,13 @@ def problem_from_mapping(data: Any, limits: Limits = Limits()) -> Problem:
     for key in ('system', 'start', 'goal', 'terminal_time'):
         if key not in data:
             raise ProblemError(f'problem: missing key {key!r}')
-    system = get_system(data['system'])
+    spec = data['system']
+    system_name = spec.get('name', '') if isinstance(spec, Mapping) else spec
+    for where, value in (('name', data.get('name', '')), ('system.name', system_name)):
+        if isinstance(value, str) and len(value) > MAX_NAME_LENGTH:
+            raise LimitExceededError(f'{where}: {len(value)} characters is over the limit '
+                                     f'{MAX_NAME_LENGTH}')
+    system = get_system(spec)
     if system.n > limits.max_dimension:
         raise LimitExceededError(
             f'system.states: {system.n} states is over the limit {limits.max_dimension}'

@@ -125,3 +125,12 @@ def test_a_request_reads_numbers_as_people_write_them():
                        free_terminal_time=False, initial_scale=[])
     job = job_from_request(request)
     assert job.problem.system.inputs[1][0] == pytest.approx(0.02)
+
+
+@pytest.mark.parametrize('change, where', [
+    ({'name': 'n' * 257}, 'name'), ({'system': 'u' * 257}, 'system.name'),
+    ({'system': {'name': 'u' * 257}}, 'system.name'),
+])
+def test_names_in_a_problem_are_bounded(change, where):
+    with pytest.raises(LimitExceededError, match=f'^{where}: 257 characters'):
+        load_problem({**EXAMPLES['parallel_parking'], **change})
