@@ -566,7 +566,7 @@ def test_input_echoed_in_a_message_comes_back_on_one_bounded_line(client):
     unknown_key = yaml.safe_dump({'states': ['x', 'y'], 'controls': ['u'], 'drift': [0, 0],
                                   'inputs': [[0], [1]], 'bad\nkey': 1})
     cases = {'system_definition': (unknown_key, ErrorCode.INVALID_SYSTEM),
-             'system': ('warp\ndrive ' * 300, ErrorCode.UNKNOWN_SYSTEM),
+             'system': ('warp\ndrive ' * 20, ErrorCode.UNKNOWN_SYSTEM),  # under max_name_length
              'frame_id': ('\n' * 10, ErrorCode.NONE)}
     for field, (value, code) in cases.items():
         request = parking_request(grid_points=30)
