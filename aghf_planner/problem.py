@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import LimitExceededError, ProblemError, shown, shown_list
 from .expressions import finite_float
-from .settings import SETTING_BOUNDS, SolverSettings
+from .settings import MAX_PATH_STEPS, SETTING_BOUNDS, SolverSettings
 from .systems import System, get_system
 from .yaml_text import load_user_yaml
 
@@ -188,6 +188,11 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
         raise ProblemError(f'solver: unknown setting(s) {shown_list(unknown)}; '
                            f'allowed: {", ".join(sorted(known))}')
     settings = replace(defaults, **{k: _setting(k, v, known[k]) for k, v in value.items()})
+    steps = settings.grid_points * settings.substeps
+    if steps > MAX_PATH_STEPS:
+        raise LimitExceededError(
+            f'solver.substeps: {settings.substeps} substeps on {settings.grid_points} grid points '
+            f'is {steps} steps of the integrated path, over the limit {MAX_PATH_STEPS}')
     for key, limit in (('grid_points', limits.max_grid_points), ('s_max', limits.max_s_max),
                        ('penalty', limits.max_penalty)):
         if getattr(settings, key) > limit:

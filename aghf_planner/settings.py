@@ -70,3 +70,7 @@ SETTING_BOUNDS: dict[str, Bound] = {
 }
 """One row per :class:`SolverSettings` field, checked (by ``problem``) before the value is used:
 a new setting gets its bound by adding a row here (a test checks every field has one)."""
+
+MAX_PATH_STEPS = 50_000
+"""At most this many RK4 steps (``grid_points * substeps``) in the integrated path, which runs
+after the flow without a time check: about 18 us a step, so under a second past any timeout."""

@@ -134,3 +134,10 @@ def test_a_request_reads_numbers_as_people_write_them():
 def test_names_in_a_problem_are_bounded(change, where):
     with pytest.raises(LimitExceededError, match=f'^{where}: 257 characters'):
         load_problem({**EXAMPLES['parallel_parking'], **change})
+
+
+def test_the_integrated_paths_steps_are_bounded():
+    load_problem({**EXAMPLES['parallel_parking'], 'solver': {'grid_points': 5000, 'substeps': 10}})
+    with pytest.raises(LimitExceededError, match='solver.substeps: 11 substeps on 5000'):
+        load_problem({**EXAMPLES['parallel_parking'],
+                      'solver': {'grid_points': 5000, 'substeps': 11}})
