@@ -142,3 +142,19 @@ def test_kinks_are_differentiated_almost_everywhere(expr, derivative):
     xs, ys = np.array([-1.0, 0.0, 0.3, 2.0]), np.array([0.0, 0.0, 1.0, 1.0])
     np.testing.assert_array_equal(np.broadcast_to(first(xs, ys)[0], xs.shape), derivative(xs, ys))
     np.testing.assert_array_equal(np.broadcast_to(second(xs, ys)[0], xs.shape), 0.0)
+
+
+@pytest.mark.parametrize('names', [('x', 'y', 'theta', 'u'), ('e', 'select', 'arctan2', 'tau'),
+                                   ('a', 'tau', 'x0', 'array')])
+def test_free_terminal_time_plans_alike_under_any_names(names):
+    # the free-time augmentation adds states of its own (tau, a) beside the user's
+    def free_time(x, y, theta, u):
+        system = {'states': [x, y, theta], 'controls': [u], 'drift': [f'cos({theta})',
+                  f'sin({theta})', 0], 'inputs': [[0], [0], [1]]}
+        return plan(load_problem({'system': system, 'start': [0, 0, 0], 'goal': [0, 1, 0],
+                                  'free_terminal_time': True, 'terminal_time': 2,
+                                  'solver': {'grid_points': 30}}))
+
+    expected = free_time('p', 'q', 'r', 'w')
+    assert expected.status == PlanStatus.CONVERGED, expected.message
+    assert_same_plan(free_time(*names), expected)
