@@ -6,6 +6,7 @@ plans end to end (abs, min and max included, whose derivatives are taken almost 
 import builtins
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -158,3 +159,14 @@ def test_free_terminal_time_plans_alike_under_any_names(names):
     expected = free_time('p', 'q', 'r', 'w')
     assert expected.status == PlanStatus.CONVERGED, expected.message
     assert_same_plan(free_time(*names), expected)
+
+
+def test_only_codegen_compiles_user_expressions():
+    # every compiled function goes through codegen.lambdify, so no caller can forget renaming
+    package = Path(__file__).resolve().parent.parent / 'aghf_planner'
+    direct = re.compile(r'sympy\.lambdify\(|from sympy(\.utilities\.lambdify)? import .*lambdify')
+    offenders = [f'{path.name}:{number}' for path in sorted(package.rglob('*.py'))
+                 if path.name != 'codegen.py'
+                 for number, line in enumerate(path.read_text().splitlines(), start=1)
+                 if direct.search(line)]
+    assert offenders == []
