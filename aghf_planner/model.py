@@ -32,10 +32,10 @@ _INTERNAL = '__aghf_'
 class ArrayFunction:
     """A sympy array of expressions compiled to numpy and evaluated at many points at once.
 
-    Only the non-zero entries are compiled (with common-subexpression elimination, under
-    generated names, with the derivatives of abs, sign, min and max taken almost everywhere:
-    :mod:`aghf_planner.codegen`); the call
-    returns an array of shape ``(N, *shape)`` for ``N`` points given as the columns of ``args``.
+    Only the non-zero entries are compiled (with common-subexpression elimination, symbols
+    under generated names, derivatives of abs, min and max taken almost everywhere: see
+    :mod:`aghf_planner.codegen`); the call returns an array of shape ``(N, *shape)`` for ``N``
+    points given as the columns of ``args``.
     """
 
     def __init__(self, expressions: Sequence[sympy.Expr], shape: tuple[int, ...], args):
@@ -202,11 +202,11 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
 
 SYMBOLIC_INVERSE_ENTRIES = 1
 """F_bar is inverted symbolically when its entries depend on at most this many of the system's
-states per row, on average (counting each state an entry depends on, the free-time
-augmentation's a not counted: constant F_bar, a column whose entries each depend on one
-state, and its augmentation F a): beyond that the
-inverse's expressions, and their second derivatives, grow too fast (bench/bench_derivation.py:
-one column whose entries all depend on every state took 26 s at n = 8 in closed form)."""
+states per row, on average (each state an entry depends on counts, the free-time augmentation's
+a does not: constant F_bar, a column whose entries each depend on one state, and its
+augmentation F a). Beyond that the inverse's expressions and their second derivatives grow
+too fast (bench/bench_derivation.py: one column whose entries all depend on every state took
+34 s at n = 8 in closed form, 1.3 s without)."""
 
 
 def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
