@@ -141,3 +141,19 @@ def test_the_integrated_paths_steps_are_bounded():
     with pytest.raises(LimitExceededError, match='solver.substeps: 11 substeps on 5000'):
         load_problem({**EXAMPLES['parallel_parking'],
                       'solver': {'grid_points': 5000, 'substeps': 11}})
+
+
+@pytest.mark.parametrize('change, where', [
+    ({'terminal_time': 10**400}, 'terminal_time'), ({'start': [0, 10**400, 0]}, r'start\[1\]'),
+    ({'solver': {'grid_points': 10**400}}, 'solver.grid_points'),
+    ({'solver': {'penalty': -(10**400)}}, 'solver.penalty'),
+    ({'initial_scale': [1, 2**70]}, None),
+])
+def test_integers_of_any_size_are_numbers_or_one_line(change, where):
+    mapping = {**EXAMPLES['parallel_parking'], **change}
+    if where is None:  # 2**70 is a number like any other
+        assert load_problem(mapping).initial_scale == (1.0, float(2**70))
+        return
+    with pytest.raises(ProblemError, match=f'^{where}: ') as info:
+        load_problem(mapping)
+    assert len(str(info.value)) < 200
