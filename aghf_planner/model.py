@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
+from . import codegen
 from .systems import System, complement_matrix
 
 TAU = 'tau'
@@ -31,19 +32,21 @@ _INTERNAL = '__aghf_'
 class ArrayFunction:
     """A sympy array of expressions compiled to numpy and evaluated at many points at once.
 
-    Only the non-zero entries are compiled (with common-subexpression elimination); the call
-    returns an array of shape ``(N, *shape)`` for ``N`` points given as the columns of ``args``.
+    Only the non-zero entries are compiled (with common-subexpression elimination, symbols
+    under generated names, derivatives of abs, min and max taken almost everywhere: see
+    :mod:`aghf_planner.codegen`); the call returns an array of shape ``(N, *shape)`` for ``N``
+    points given as the columns of ``args``.
     """
 
     def __init__(self, expressions: Sequence[sympy.Expr], shape: tuple[int, ...], args):
-        flat = list(expressions)
+        flat = [codegen.almost_everywhere(e) for e in expressions]
         nonzero = [(i, e) for i, e in enumerate(flat) if e != 0]
         self.shape = shape
         self.size = int(np.prod(shape))
         self._index = [i for i, _ in nonzero]
         self.nonzero = bool(nonzero)
         self._fn = (
-            sympy.lambdify(args, [e for _, e in nonzero], modules='numpy', cse=True)
+            codegen.lambdify(args, [e for _, e in nonzero], modules='numpy', cse=True)
             if nonzero
             else None
         )
@@ -195,24 +198,27 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
         drift=_with_derivatives(list(h), (len(x),), x),
         fbar_terms=_with_derivatives(list(fbar), fbar.shape, x),
         closed_form=_closed_form(fbar, h, x),
-        dynamics=sympy.lambdify([list(system.symbols), u], list(f_true),
-                                modules=['math', 'numpy']),
-        slip_dynamics=sympy.lambdify([list(system.symbols), u + c],
-                                     list(f_true + Fc_true * sympy.Matrix(c)),
-                                     modules=['math', 'numpy']),
+        dynamics=codegen.lambdify([list(system.symbols), u], list(f_true),
+                                  modules=['math', 'numpy']),
+        slip_dynamics=codegen.lambdify([list(system.symbols), u + c],
+                                       list(f_true + Fc_true * sympy.Matrix(c)),
+                                       modules=['math', 'numpy']),
     )
 
 
 SYMBOLIC_INVERSE_ENTRIES = 1
-"""F_bar is inverted symbolically when at most this many entries per row, on average, depend
-on the state (constant F_bar, or the free-time augmentation's column F a): beyond that the
-inverse's expressions grow too fast."""
+"""F_bar is inverted symbolically when its entries depend on at most this many of the system's
+states per row, on average (each state an entry depends on counts, the free-time augmentation's
+a does not: constant F_bar, a column whose entries each depend on one state, and its
+augmentation F a). Beyond that the inverse's expressions and their second derivatives grow
+too fast (bench/bench_derivation.py: one column whose entries all depend on every state took
+34 s at n = 8 in closed form, 1.3 s without)."""
 
 
 def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     """``w``, ``(w, dw/dz)`` and ``d2w/dz2`` from the symbolic inverse, or None (see above)."""
     dim = len(x)
-    varying = sum(1 for e in fbar if e.free_symbols)
+    varying = sum(1 for e in fbar for xi in e.free_symbols if not xi.name.startswith(_INTERNAL))
     if varying > SYMBOLIC_INVERSE_ENTRIES * dim:
         return None
     v = [sympy.Symbol(f'{_INTERNAL}v{i}', real=True) for i in range(dim)]
@@ -227,12 +233,25 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     )
 
 
+def _gradient(expr: sympy.Expr, x: list[sympy.Symbol]) -> list[sympy.Expr]:
+    """The derivatives of ``expr`` in each of ``x``; those it does not depend on are 0 at once
+    (a dense system's Hessians are mostly zero entries, and sympy's diff has a cost per call)."""
+    depends = expr.free_symbols if expr != 0 else set()
+    return [sympy.diff(expr, xi) if xi in depends else sympy.S.Zero for xi in x]
+
+
 def _with_derivatives(entries: list[sympy.Expr], shape: tuple[int, ...], x: list[sympy.Symbol]
                       ) -> tuple[ArrayFunction, ArrayFunction, ArrayFunction]:
     """Entries (a flattened array of ``shape``) and their first and second derivatives in x."""
-    d1 = [[sympy.diff(e, xi) for xi in x] for e in entries]
-    d2 = [[[sympy.diff(e1, xj) for xj in x] for e1 in row] for row in d1]
     dim = len(x)
+    d1 = [_gradient(e, x) for e in entries]
+    d2 = []
+    for row in d1:  # the Hessian of an entry is symmetric: differentiate each pair once
+        hessian = [[sympy.S.Zero] * dim for _ in range(dim)]
+        for k, dk in enumerate(row):
+            for j, value in enumerate(_gradient(dk, x[k:]), start=k):
+                hessian[k][j] = hessian[j][k] = value
+        d2.append(hessian)
     return (
         ArrayFunction(entries, shape, x),
         ArrayFunction([e for row in d1 for e in row], (*shape, dim), x),

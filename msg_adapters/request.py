@@ -48,6 +48,10 @@ class RequestLimits:
 
     max_definition_length: int = 100_000
     max_timeout: float = 86_400.0
+    max_name_length: int = 256
+    """``system`` (a built-in's name) and ``frame_id``: a ROS name or frame is far shorter."""
+    max_array_length: int = 1024
+    """``start``, ``goal``, the masks and ``initial_scale``: far above any state dimension."""
 
 
 @dataclass(frozen=True)
@@ -106,17 +110,13 @@ def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults()
     states), then the core's validation. Raises the core's :class:`ProblemError` (or a
     subclass; :class:`LimitExceededError` for a limit) naming the offending field.
     """
+    _check_fields_first(request, wire)
     timeout = float(request.timeout)
     if not math.isfinite(timeout) or timeout < 0:
         raise ProblemError(f'timeout: must be positive (or 0 for the node default), got {timeout}')
     if timeout > wire.max_timeout:
         raise LimitExceededError(
             f'timeout: {timeout:g} s is over the limit max_timeout = {wire.max_timeout:g} s')
-    length = len(request.system_definition)
-    if length > wire.max_definition_length:
-        raise LimitExceededError(
-            f'system_definition: {length} characters is over the limit '
-            f'max_definition_length = {wire.max_definition_length}')
     mapping = problem_mapping(request, defaults)
     _check_limits_first(mapping, limits)
     problem = load_problem(mapping, limits)
@@ -127,6 +127,28 @@ def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults()
         frame_id=request.frame_id or defaults.frame_id,
         record=bool(request.record),
     )
+
+
+ARRAY_FIELDS = ('start', 'goal', 'start_free', 'goal_free', 'initial_scale', 'obstacles',
+                'control_bounds')
+
+
+def _check_fields_first(request: Any, wire: RequestLimits) -> None:
+    """Every string and array field of a request against its bound, before any is read: the
+    node answers a request over one at the cost of a few len() calls, whatever else it holds."""
+    strings = (('system_definition', wire.max_definition_length, 'max_definition_length'),
+               ('system', wire.max_name_length, 'max_name_length'),
+               ('frame_id', wire.max_name_length, 'max_name_length'))
+    for name, limit, label in strings:
+        length = len(getattr(request, name))
+        if length > limit:
+            raise LimitExceededError(
+                f'{name}: {length} characters is over the limit {label} = {limit}')
+    for name in ARRAY_FIELDS:
+        length = len(getattr(request, name))
+        if length > wire.max_array_length:
+            raise LimitExceededError(f'{name}: {length} values is over the limit '
+                                     f'max_array_length = {wire.max_array_length}')
 
 
 def _check_limits_first(mapping: Mapping[str, Any], limits: Limits) -> None:
