@@ -12,7 +12,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import aghf_planner as ap
+from aghf_planner.flow import Discretization
+from aghf_planner.model import flow_model
+from aghf_planner.planner import fixed_mask, initial_curve
+from aghf_planner.stages import refine_grid
 from aghf_planner.sweep import sweep_terminal_time
+from aghf_planner.systems import complement_columns
 
 PARKING_T, PARKING_E = 1.406996, 21.160663  # the local optimum (PMP shooting)
 
@@ -81,12 +86,27 @@ def test_both_ways_of_enforcing_the_dynamics_meet_the_tolerance(enforce):
     assert kinds and all(enforce in kind for kind in kinds)
 
 
-def test_a_tighter_tolerance_refines_the_grid():
+def test_a_tighter_tolerance_is_met_by_the_stages():
     r = ap.plan('parallel_parking', tolerance=1e-5)
     assert r.success, r.message
     assert r.endpoint_error <= 1e-5
-    assert any(stage['kind'] == 'grid' for stage in r.stats['stages'])
-    assert len(r.time) > 100 and r.energy == pytest.approx(PARKING_E, rel=1e-3)
+    assert {'shooting', 'grid'} & {stage['kind'] for stage in r.stats['stages']}
+    assert r.energy == pytest.approx(PARKING_E, rel=1e-3)
+
+
+def test_a_refined_grid_carries_the_curve_and_the_multipliers():
+    problem = ap.load_problem('parallel_parking')
+    model = flow_model(problem.system, True, complement_columns(problem.system, np.zeros((1, 3))))
+    grid = np.linspace(0.0, 1.0, 11)
+    disc = Discretization(model, grid, fixed_mask(problem, model, 11), 1000.0)
+    disc.shift[:, 0] = np.sin(np.arange(10))
+    X = initial_curve(problem, model, grid)
+    new, X_new = refine_grid(disc, X, 31, lambda N: fixed_mask(problem, model, N))
+    assert new.N == 31 and X_new.shape == (31, model.n)
+    assert np.allclose(X_new[::3], X)  # the old nodes are new nodes, the line stays a line
+    mid_old, mid_new = (grid[:-1] + grid[1:]) / 2, (new.grid[:-1] + new.grid[1:]) / 2
+    assert np.allclose(new.shift[:, 0], np.interp(mid_new, mid_old, disc.shift[:, 0]))
+    assert np.array_equal(new.d, disc.d)
 
 
 def test_the_old_endpoint_tolerance_key_is_read_as_tolerance():

@@ -138,7 +138,7 @@ def test_names_in_a_problem_are_bounded(change, where):
 
 def test_the_integrated_paths_steps_are_bounded():
     load_problem({**EXAMPLES['parallel_parking'], 'solver': {'grid_points': 5000, 'substeps': 10}})
-    with pytest.raises(LimitExceededError, match='solver.substeps: 11 substeps on 5000'):
+    with pytest.raises(LimitExceededError, match='solver.substeps: 11 substeps on up to 5000'):
         load_problem({**EXAMPLES['parallel_parking'],
                       'solver': {'grid_points': 5000, 'substeps': 11}})
 
