@@ -12,13 +12,22 @@ first augmented with ``(tau, a)`` as in the paper.
 from __future__ import annotations
 
 import functools
+import logging
+import types
+import weakref
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import sympy
 
-from .systems import System, complement_matrix
+from . import model_cache
+from .systems import System, compiled_inputs, complement_matrix
+
+if TYPE_CHECKING:  # sympy is imported only to derive a model, never for a cached one
+    import sympy
+
+log = logging.getLogger(__name__)
 
 TAU = 'tau'
 SCALE = 'a'
@@ -33,20 +42,40 @@ class ArrayFunction:
 
     Only the non-zero entries are compiled (with common-subexpression elimination); the call
     returns an array of shape ``(N, *shape)`` for ``N`` points given as the columns of ``args``.
+    :meth:`record` and :meth:`from_record` turn it into data for the disk cache and back.
     """
 
     def __init__(self, expressions: Sequence[sympy.Expr], shape: tuple[int, ...], args):
-        flat = list(expressions)
-        nonzero = [(i, e) for i, e in enumerate(flat) if e != 0]
-        self.shape = shape
+        nonzero = [(i, e) for i, e in enumerate(expressions) if e != 0]
+        self._setup(shape, [i for i, _ in nonzero],
+                    _lambdify(args, [e for _, e in nonzero], 'numpy') if nonzero else None)
+
+    def _setup(self, shape: tuple[int, ...], index: list[int], fn: Callable | None) -> None:
+        self.shape = tuple(shape)
         self.size = int(np.prod(shape))
-        self._index = [i for i, _ in nonzero]
-        self.nonzero = bool(nonzero)
-        self._fn = (
-            sympy.lambdify(args, [e for _, e in nonzero], modules='numpy', cse=True)
-            if nonzero
-            else None
-        )
+        self._index = index
+        self.nonzero = bool(index)
+        self._fn = fn
+
+    def record(self) -> dict[str, Any]:
+        """The compiled function as data (JSON-able), for the disk cache."""
+        return {'shape': list(self.shape), 'index': self._index,
+                'fn': None if self._fn is None else model_cache.function_record(self._fn)}
+
+    @classmethod
+    def from_record(cls, data: dict[str, Any]) -> ArrayFunction:
+        """The function of a :meth:`record`; ValueError if the record is malformed."""
+        try:
+            shape = tuple(int(d) for d in data['shape'])
+            index = [int(i) for i in data['index']]
+            fn = None if data['fn'] is None else model_cache.restore_function(data['fn'])
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f'malformed cached array function ({exc})') from None
+        if (fn is None) != (not index) or any(not 0 <= i < int(np.prod(shape)) for i in index):
+            raise ValueError('malformed cached array function (index)')
+        self = cls.__new__(cls)
+        self._setup(shape, index, fn)
+        return self
 
     def __call__(self, *columns: np.ndarray) -> np.ndarray:
         count = len(columns[0])
@@ -79,6 +108,19 @@ class FlowModel:
     fbar_terms: tuple[ArrayFunction, ArrayFunction, ArrayFunction]
     dynamics: Callable[..., list]
     closed_form: tuple[ArrayFunction, ArrayFunction, ArrayFunction] | None = None
+    origin: str = field(default='derived', compare=False)
+    """How this process got the model: 'derived' (sympy) or 'disk' (the model cache)."""
+
+    def source_for_plan(self) -> str:
+        """How a plan got this model: its :attr:`origin` the first time, then 'memory'.
+
+        For ``stats['model_source']``: 'memory' means no derivation or load ran in this plan
+        (an earlier plan, or the solver process's warm-up, had the model ready).
+        """
+        if self in _SERVED:
+            return 'memory'
+        _SERVED.add(self)
+        return self.origin
 
     @property
     def n(self) -> int:
@@ -155,12 +197,106 @@ class FlowModel:
         return d
 
 
+_SERVED: weakref.WeakSet[FlowModel] = weakref.WeakSet()
+
+
 @functools.lru_cache(maxsize=64)
 def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...]) -> FlowModel:
-    """Derive and compile the flowed system's ``w``, its derivatives and ``F_bar`` (S1-S2).
+    """The compiled flowed system (S1-S2): from the disk cache, else derived (and cached).
 
-    Cached: a second plan for the same system (and the same complement) pays no derivation.
+    Cached in memory too: a second plan for the same system (and complement) pays nothing.
     """
+    key = f'{system.source}\nfree_terminal_time={free_terminal_time}\ncolumns={list(columns)}'
+    model = _load_model(system, key)
+    if model is None:
+        model = derive_flow_model(system, free_terminal_time, columns)
+        _store_model(model, key)
+        compiled_inputs(system)  # its cache entry tells a new process the system is known
+    return model
+
+
+def warm_up() -> int:
+    """Derive (or load) the model of every built-in system, fixed and free terminal time.
+
+    For a long-lived process (the node's solver process): its first plan of a built-in system
+    then finds the model in memory. Returns how many models are ready.
+    """
+    from .systems import BUILTIN_SYSTEMS, complement_columns, get_system
+
+    ready = 0
+    for name in BUILTIN_SYSTEMS:
+        system = get_system(name)
+        columns = complement_columns(system, np.zeros(system.n))
+        for free_terminal_time in (False, True):
+            _SERVED.add(flow_model(system, free_terminal_time, columns))
+            ready += 1
+    return ready
+
+
+def _load_model(system: System, key: str) -> FlowModel | None:
+    data = model_cache.load('model', key)
+    if data is None:
+        return None
+    try:
+        values = {name: _decode(value) for name, value in data.items()}
+        return FlowModel(system=system, origin='disk', **values)
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        log.info('model cache: entry for %s not usable (%s), deriving it', system.name, exc)
+        return None
+
+
+def _store_model(model: FlowModel, key: str) -> None:
+    try:
+        data = {f.name: _encode(getattr(model, f.name)) for f in fields(model)
+                if f.name not in ('system', 'origin')}
+    except model_cache.UncacheableError as exc:
+        log.info('model of %s not cached: %s', model.system.name, exc)
+        return
+    model_cache.store('model', key, data)
+
+
+def _encode(value: Any) -> Any:
+    """A field of a :class:`FlowModel` as JSON-able data (see :func:`_decode`)."""
+    if isinstance(value, ArrayFunction):
+        return {'array': value.record()}
+    if isinstance(value, tuple):
+        return {'tuple': [_encode(v) for v in value]}
+    if isinstance(value, slice):
+        return {'slice': [value.start, value.stop, value.step]}
+    if isinstance(value, types.FunctionType):
+        return {'function': model_cache.function_record(value)}
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return {'value': value}
+    raise model_cache.UncacheableError(f'a field of type {type(value).__name__}')
+
+
+def _decode(data: Any) -> Any:
+    ((tag, value),) = data.items()
+    if tag == 'array':
+        return ArrayFunction.from_record(value)
+    if tag == 'tuple':
+        return tuple(_decode(v) for v in value)
+    if tag == 'slice':
+        return slice(*value)
+    if tag == 'function':
+        return model_cache.restore_function(value)
+    if tag == 'value' and (value is None or isinstance(value, (bool, int, float, str))):
+        return value
+    raise ValueError(f'unknown tag {tag!r}')
+
+
+def _lambdify(args, expressions: list, modules) -> Callable:
+    """``sympy.lambdify`` as every compiled function of a model is made (its source is cached)."""
+    import sympy
+
+    return sympy.lambdify(args, expressions, modules=modules, cse=modules == 'numpy')
+
+
+def derive_flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...]
+                      ) -> FlowModel:
+    """Derive and compile the flowed system's ``w``, its derivatives and ``F_bar`` (S1-S2)."""
+    import sympy
+
     x = list(system.symbols)
     h = sympy.Matrix(system.drift)
     F = sympy.Matrix(system.inputs)
@@ -192,8 +328,7 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
         drift=_with_derivatives(list(h), (len(x),), x),
         fbar_terms=_with_derivatives(list(fbar), fbar.shape, x),
         closed_form=_closed_form(fbar, h, x),
-        dynamics=sympy.lambdify([list(system.symbols), u], list(f_true),
-                                modules=['math', 'numpy']),
+        dynamics=_lambdify([list(system.symbols), u], list(f_true), ['math', 'numpy']),
     )
 
 
@@ -204,14 +339,21 @@ inverse's expressions grow too fast."""
 
 
 def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
-    """``w``, ``(w, dw/dz)`` and ``d2w/dz2`` from the symbolic inverse, or None (see above)."""
+    """``w``, ``(w, dw/dz)`` and ``d2w/dz2`` from the symbolic inverse, or None (see above).
+
+    The inverse is ``LUsolve`` of the identity, what ``inv(method='LU')`` computes, without its
+    invertibility check (a ``simplify`` of the determinant, which imports sympy.physics, 0.1 s):
+    a singular F_bar shows as a zero pivot here or numerically on the curve (the planner checks).
+    """
+    import sympy
+
     dim = len(x)
     varying = sum(1 for e in fbar if e.free_symbols)
     if varying > SYMBOLIC_INVERSE_ENTRIES * dim:
         return None
     v = [sympy.Symbol(f'{_INTERNAL}v{i}', real=True) for i in range(dim)]
     z = x + v
-    w = fbar.inv(method='LU') * (sympy.Matrix(v) - h)
+    w = fbar.LUsolve(sympy.eye(dim)) * (sympy.Matrix(v) - h)
     jac = w.jacobian(z)
     hess = [jac[i, :].jacobian(z) for i in range(dim)]
     return (
@@ -224,6 +366,8 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
 def _with_derivatives(entries: list[sympy.Expr], shape: tuple[int, ...], x: list[sympy.Symbol]
                       ) -> tuple[ArrayFunction, ArrayFunction, ArrayFunction]:
     """Entries (a flattened array of ``shape``) and their first and second derivatives in x."""
+    import sympy
+
     d1 = [[sympy.diff(e, xi) for xi in x] for e in entries]
     d2 = [[[sympy.diff(e1, xj) for xj in x] for e1 in row] for row in d1]
     dim = len(x)

@@ -1,22 +1,29 @@
 """Affine control systems ``xdot = h(x) + F(x) u``: definitions, built-ins and the complement F_c.
 
-A :class:`System` holds sympy expressions parsed from text by the whitelist parser of
-:mod:`aghf_planner.expressions`; built-in systems are written as the same mappings a user writes
-in YAML, so every system goes through one code path.
+A :class:`System` is identified by its definition as canonical JSON text (:attr:`System.source`);
+its sympy expressions are parsed from that text by the whitelist parser of
+:mod:`aghf_planner.expressions`. Built-in systems are written as the same mappings a user writes
+in YAML, so every system goes through one code path. A definition is parsed (and so checked)
+when it is loaded, unless this code version has parsed it before and said so in the model cache
+(:mod:`aghf_planner.model_cache`): then sympy is not needed until a derivation needs it.
 """
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping, Sequence
+import json
+import numbers
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import sympy
 
+from . import model_cache
 from .errors import SystemDefinitionError, UnknownSystemError, shown, shown_list
-from .expressions import check_names, parse_expression
+
+if TYPE_CHECKING:  # sympy is imported only to parse or derive, never for a known system
+    import sympy
 
 SYSTEM_KEYS = frozenset(
     {'name', 'states', 'controls', 'parameters', 'drift', 'inputs', 'complement', 'pose'}
@@ -27,15 +34,38 @@ MAX_DIMENSION = 64
 
 @dataclass(frozen=True)
 class System:
-    """An affine control system with named states and controls, as sympy expressions."""
+    """An affine control system with named states and controls.
+
+    ``source`` is the definition (states, controls, parameters and the expression texts) as
+    canonical JSON: the system's identity for the model caches. ``drift``, ``inputs`` and
+    ``complement`` are its sympy expressions, parsed from it on first use.
+    """
 
     name: str
     states: tuple[str, ...]
     controls: tuple[str, ...]
-    drift: tuple[sympy.Expr, ...]
-    inputs: tuple[tuple[sympy.Expr, ...], ...]
-    complement: tuple[tuple[sympy.Expr, ...], ...] | None = None
+    source: str
     pose: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def drift(self) -> tuple[sympy.Expr, ...]:
+        """h(x), one expression per state."""
+        return _expressions(self.source)[0]
+
+    @property
+    def inputs(self) -> tuple[tuple[sympy.Expr, ...], ...]:
+        """F(x), n rows of m expressions."""
+        return _expressions(self.source)[1]
+
+    @property
+    def complement(self) -> tuple[tuple[sympy.Expr, ...], ...] | None:
+        """The definition's F_c (n rows of n - m expressions), or None."""
+        return _expressions(self.source)[2]
+
+    @property
+    def has_complement(self) -> bool:
+        """Whether the definition gives F_c (known without parsing)."""
+        return _definition(self.source)['complement'] is not None
 
     @property
     def n(self) -> int:
@@ -50,6 +80,8 @@ class System:
     @property
     def symbols(self) -> tuple[sympy.Symbol, ...]:
         """The state symbols, in order."""
+        import sympy
+
         return tuple(sympy.Symbol(s, real=True) for s in self.states)
 
     def pose_map(self) -> dict[str, str]:
@@ -155,13 +187,35 @@ def system_from_mapping(definition: Mapping[str, Any], where: str = 'system') ->
             f'{where}.controls: {m} controls for {n} states; the AGHF needs m < n'
         )
     parameters = _parameters(base.get('parameters') or {}, where)
+    source = _source(states, controls, parameters, base)
+    if source is None or (source not in _PARSED and _cached_inputs(source) is None):
+        parsed = _parse(states, controls, parameters, base['drift'], base['inputs'],
+                        base.get('complement'), where)
+        if source is not None:
+            _remember(source, parsed)
+    pose = _pose(base.get('pose'), states, where)
+    return System(name, states, controls, source, pose)
+
+
+Parsed = tuple[tuple, tuple, tuple | None]
+_PARSED: dict[str, Parsed] = {}
+_PARSED_MAX = 128
+
+
+def _parse(states: tuple[str, ...], controls: tuple[str, ...], parameters: Mapping[str, float],
+           drift_list: Any, inputs_value: Any, complement_value: Any, where: str) -> Parsed:
+    """Check the names and parse every expression: (drift, inputs, complement), or raise."""
+    import sympy
+
+    from .expressions import check_names, parse_expression
+
+    n, m = len(states), len(controls)
     check_names([*states, *controls, *parameters], where)
     symbols = {s: sympy.Symbol(s, real=True) for s in states}
 
     def parse(text: Any, label: str) -> sympy.Expr:
         return parse_expression(text, symbols, parameters=parameters, where=f'{where}.{label}')
 
-    drift_list = base['drift']
     if isinstance(drift_list, str) or not isinstance(drift_list, Sequence) or len(
         drift_list
     ) != n:
@@ -169,18 +223,73 @@ def system_from_mapping(definition: Mapping[str, Any], where: str = 'system') ->
     drift = tuple(parse(e, f'drift[{i}]') for i, e in enumerate(drift_list))
     inputs = tuple(
         tuple(parse(e, f'inputs[{i}][{j}]') for j, e in enumerate(row))
-        for i, row in enumerate(_matrix(base['inputs'], n, m, 'inputs', where))
+        for i, row in enumerate(_matrix(inputs_value, n, m, 'inputs', where))
     )
     complement = None
-    if base.get('complement') is not None:
+    if complement_value is not None:
         complement = tuple(
             tuple(parse(e, f'complement[{i}][{j}]') for j, e in enumerate(row))
             for i, row in enumerate(
-                _matrix(base['complement'], n, n - m, 'complement', where)
+                _matrix(complement_value, n, n - m, 'complement', where)
             )
         )
-    pose = _pose(base.get('pose'), states, where)
-    return System(name, states, controls, drift, inputs, complement, pose)
+    return drift, inputs, complement
+
+
+def _remember(source: str, parsed: Parsed) -> None:
+    if len(_PARSED) >= _PARSED_MAX:
+        _PARSED.pop(next(iter(_PARSED), None), None)
+    _PARSED[source] = parsed
+
+
+def _expressions(source: str) -> Parsed:
+    """The parsed expressions of a system's source (parsed once per process)."""
+    parsed = _PARSED.get(source)
+    if parsed is None:
+        d = _definition(source)
+        parsed = _parse(tuple(d['states']), tuple(d['controls']), d['parameters'], d['drift'],
+                        d['inputs'], d['complement'], 'system')
+        _remember(source, parsed)
+    return parsed
+
+
+@functools.lru_cache(maxsize=128)
+def _definition(source: str) -> dict[str, Any]:
+    return json.loads(source)
+
+
+def _source(states: tuple[str, ...], controls: tuple[str, ...], parameters: Mapping[str, float],
+            base: Mapping[str, Any]) -> str | None:
+    """The definition as canonical JSON, or None if it is malformed (then parsing says how)."""
+    n, m = len(states), len(controls)
+    drift = base['drift']
+    if isinstance(drift, str) or not isinstance(drift, Sequence) or len(drift) != n:
+        return None
+    try:
+        inputs = _matrix(base['inputs'], n, m, 'inputs', 'system')
+        complement = base.get('complement')
+        if complement is not None:
+            complement = _matrix(complement, n, n - m, 'complement', 'system')
+    except SystemDefinitionError:
+        return None
+    entries = [*drift, *(e for row in inputs for e in row),
+               *(e for row in complement or () for e in row)]
+    if not all(isinstance(e, (str, numbers.Real)) and not isinstance(e, bool) for e in entries):
+        return None
+    return json.dumps({
+        'states': list(states), 'controls': list(controls), 'parameters': dict(parameters),
+        'drift': [_canonical(e) for e in drift],
+        'inputs': [[_canonical(e) for e in row] for row in inputs],
+        'complement': None if complement is None else [[_canonical(e) for e in row]
+                                                       for row in complement],
+    }, sort_keys=True)
+
+
+def _canonical(entry: str | numbers.Real) -> str | int | float:
+    """An expression entry as JSON keeps it: text, or the int or float the parser reads."""
+    if isinstance(entry, str):
+        return entry
+    return int(entry) if isinstance(entry, numbers.Integral) else float(entry)
 
 
 def _check_mapping(value: Any, where: str) -> Mapping[str, Any]:
@@ -241,7 +350,7 @@ def complement_columns(system: System, x0: np.ndarray) -> tuple[int, ...]:
     Chosen by QR with column pivoting of the projector at ``x0``; empty when the definition
     gives its own complement.
     """
-    if system.complement is not None:
+    if system.has_complement:
         return ()
     from scipy.linalg import qr
 
@@ -258,10 +367,52 @@ def complement_columns(system: System, x0: np.ndarray) -> tuple[int, ...]:
     return tuple(sorted(int(i) for i in piv[: n - m]))
 
 
+@dataclass(frozen=True)
+class CompiledInputs:
+    """F(x) compiled to numpy (for the numeric choice of the complement), and whether F is
+    constant: what a plan needs of a system before its model, known without sympy when cached."""
+
+    function: Callable[..., Any]
+    constant: bool
+
+
 @functools.lru_cache(maxsize=64)
-def _inputs_function(system: System):
-    """F(x) compiled to numpy, for the numeric choice of the complement at the start."""
-    return sympy.lambdify(system.symbols, sympy.Matrix(system.inputs), modules='numpy')
+def compiled_inputs(system: System) -> CompiledInputs:
+    """The system's :class:`CompiledInputs`, from the model cache or compiled (and cached).
+
+    The cache entry also tells a later process that this code version parsed the definition
+    without error, so that it need not parse it again to check it.
+    """
+    cached = _cached_inputs(system.source)
+    if cached is not None:
+        return cached
+    import sympy
+
+    F = sympy.Matrix(system.inputs)
+    fn = sympy.lambdify(system.symbols, F, modules='numpy')
+    compiled = CompiledInputs(fn, not F.free_symbols)
+    try:
+        model_cache.store('system', system.source, {
+            'inputs': model_cache.function_record(fn), 'constant': compiled.constant})
+    except model_cache.UncacheableError:
+        pass
+    return compiled
+
+
+def _inputs_function(system: System) -> Callable[..., Any]:
+    """F(x) compiled to numpy."""
+    return compiled_inputs(system).function
+
+
+@functools.lru_cache(maxsize=128)
+def _cached_inputs(source: str) -> CompiledInputs | None:
+    data = model_cache.load('system', source)
+    if not isinstance(data, dict) or not isinstance(data.get('constant'), bool):
+        return None
+    try:
+        return CompiledInputs(model_cache.restore_function(data.get('inputs')), data['constant'])
+    except ValueError:
+        return None
 
 
 def complement_matrix(system: System, columns: tuple[int, ...]) -> sympy.Matrix:
@@ -273,6 +424,8 @@ def complement_matrix(system: System, columns: tuple[int, ...]) -> sympy.Matrix:
     planner checks along the curve; an orthogonal complement would be rational in x and make
     the symbolic derivation grow without bound.
     """
+    import sympy
+
     if system.complement is not None:
         return sympy.Matrix(system.complement)
     n = system.n
