@@ -1,7 +1,10 @@
-"""``aghf-plan``: plan from a problem file or an example, write plan.json, plots, a recording.
+"""``aghf-plan``: plan from a problem file or an example, write plan.json, plots, a recording;
+or plan a batch of problems (``--batch``) on local processes or a Dask cluster (``--dask``).
 
-Exit codes: 0 planned, 1 the plan failed (the message says why), 2 bad input or usage. Errors
-are one line on stderr, never a traceback.
+Exit codes: 0 planned, 1 the plan failed (the message says why; for a batch: any plan failed),
+2 bad input or usage. Errors are one line on stderr, never a traceback. Modules only some
+options need (plotting, recording, process pools, dask) are imported only for those options: a
+plain plan of a system in the model cache starts in a fraction of a second.
 """
 
 from __future__ import annotations
@@ -10,10 +13,11 @@ import argparse
 import json
 import os
 import sys
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+import time
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
@@ -22,6 +26,9 @@ from .errors import ProblemError
 from .planner import plan
 from .problem import EXAMPLES, Problem, load_problem
 from .result import PlanResult, Snapshot
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +46,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--sweep-terminal-time', metavar='T1:T2:K',
                    help='also plan with fixed T at K values in [T1, T2] (worker processes)')
     p.add_argument('--timeout', type=float, help='wall-clock limit of one plan, seconds')
+    p.add_argument('--batch', metavar='PROBLEMS.jsonl',
+                   help='plan every problem of a JSON-lines file (a problem mapping or an '
+                        'example name per line); -o names the JSON-lines output, one result '
+                        'line per problem in input order')
+    p.add_argument('--workers', type=int, metavar='N',
+                   help='--batch: local worker processes (default: one per core)')
+    p.add_argument('--dask', metavar='ADDRESS',
+                   help='--batch: run the plans on the Dask distributed scheduler at ADDRESS '
+                        '(e.g. tcp://10.0.0.5:8786; needs the dask extra)')
     p.add_argument('--quiet', action='store_true', help='print nothing on success')
     return p
 
@@ -63,6 +79,8 @@ def _fixed_time_plan(problem: Problem) -> tuple[float, float, float, bool]:
 def sweep_terminal_time(problem: Problem, times: Sequence[float], workers: int | None = None
                         ) -> list[tuple[float, float, float, bool]]:
     """Plan ``problem`` with fixed T at each of ``times``, in parallel worker processes."""
+    from concurrent.futures import ProcessPoolExecutor
+
     problems = [replace(problem, free_terminal_time=False, terminal_time=float(t))
                 for t in times]
     with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
@@ -81,11 +99,15 @@ def summary(result: PlanResult) -> str:
 def run(argv: Sequence[str] | None = None) -> int:
     """The CLI's body; returns the exit code."""
     args = build_parser().parse_args(argv)
+    if args.timeout is not None and not (args.timeout > 0 and np.isfinite(args.timeout)):
+        raise UsageError('--timeout: must be a positive number of seconds')
+    if args.batch:
+        return run_batch(args)
+    if args.workers is not None or args.dask:
+        raise UsageError('--workers and --dask go with --batch')
     if bool(args.problem) == bool(args.example):
         raise UsageError('give a problem file or --example NAME (one of the two)')
     sweep = _sweep_spec(args.sweep_terminal_time) if args.sweep_terminal_time else None
-    if args.timeout is not None and not (args.timeout > 0 and np.isfinite(args.timeout)):
-        raise UsageError('--timeout: must be a positive number of seconds')
     problem = load_problem(args.example or args.problem)
     snapshots: list[Snapshot] = []
     recorder = None
@@ -134,6 +156,101 @@ def run(argv: Sequence[str] | None = None) -> int:
             print(f'T = {t:.4g}  E = {e:.6g}  endpoint error = {err:.3g}  '
                   f'{"ok" if ok else "failed"}')
     return 0 if result.success else 1
+
+
+def run_batch(args: argparse.Namespace) -> int:
+    """``--batch``: plan every line of the batch file, write one result line per problem."""
+    from .batch import in_order, iter_plans, read_batch, result_line
+
+    for option, given in (('a problem file or --example', args.problem or args.example),
+                          ('--plot', args.plot), ('--mcap', args.mcap),
+                          ('--sweep-terminal-time', args.sweep_terminal_time)):
+        if given:
+            raise UsageError(f'--batch: {option} does not go with --batch')
+    if not args.output:
+        raise UsageError('--batch: give -o OUT.jsonl for the results')
+    if args.workers is not None and (args.workers < 1 or args.dask):
+        raise UsageError('--workers: a positive number of local processes (not with --dask)')
+    source = Path(args.batch)
+    with source.open(encoding='utf-8', errors='replace') as file:
+        total = sum(1 for line in file if line.strip())
+    client = _dask_client(args.dask) if args.dask else None
+    executor: Executor | None = client.get_executor() if client is not None else None
+    workers = sum(client.nthreads().values()) if client is not None else args.workers
+    origins: dict[int, tuple[int, object]] = {}
+    failed = 0
+    progress = Progress(total, sys.stderr, enabled=not args.quiet)
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with source.open(encoding='utf-8', errors='replace') as file, \
+                out.open('w', encoding='utf-8') as sink:
+
+            def problems() -> Iterator[object]:
+                for index, (line, problem) in enumerate(read_batch(file)):
+                    origins[index] = (line, problem)
+                    yield problem
+
+            results = iter_plans(problems(), executor, timeout=args.timeout, workers=workers)
+            for index, result in in_order(results):
+                line, problem = origins.pop(index)
+                sink.write(result_line(index, line, problem, result) + '\n')
+                failed += not result.success
+                progress.update(index + 1, failed)
+    finally:
+        progress.close()
+        if client is not None:
+            client.close()
+    return 0 if failed == 0 else 1
+
+
+def _dask_client(address: str):
+    """A Dask ``distributed`` client of the scheduler at ``address`` (the dask extra)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise UsageError('--dask: the dask extra is not installed '
+                         '(pip install "aghf_planner[dask]")') from None
+    try:
+        return Client(address, timeout=10)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise UsageError(f'--dask: cannot connect to {address!r} '
+                         f'({" ".join(str(exc).split()) or type(exc).__name__})') from None
+
+
+class Progress:
+    """A progress bar on one line of a terminal (redrawn at most ten times a second), and a
+    summary line at the end, terminal or not."""
+
+    WIDTH = 30
+
+    def __init__(self, total: int, stream: TextIO, enabled: bool = True) -> None:
+        self.total, self.stream, self.enabled = total, stream, enabled
+        self.live = enabled and stream.isatty()
+        self.done = self.failed = 0
+        self._start = self._drawn = time.monotonic()
+
+    def update(self, done: int, failed: int) -> None:
+        """``done`` problems have a result, ``failed`` of them failed."""
+        self.done, self.failed = done, failed
+        now = time.monotonic()
+        if self.live and (now - self._drawn >= 0.1 or done == self.total):
+            self._drawn = now
+            filled = self.WIDTH * done // max(self.total, 1)
+            self.stream.write(f'\r[{"#" * filled}{"." * (self.WIDTH - filled)}] '
+                              f'{done}/{self.total}  {failed} failed  '
+                              f'{done / max(now - self._start, 1e-9):.1f} plans/s ')
+            self.stream.flush()
+
+    def close(self) -> None:
+        """End the bar's line and print the summary."""
+        if not self.enabled:
+            return
+        seconds = time.monotonic() - self._start
+        self.stream.write(('\n' if self.live else '') + f'{self.done} of {self.total} problems '
+                          f'planned, {self.failed} failed, in {seconds:.1f} s '
+                          f'({self.done / max(seconds, 1e-9):.1f} plans/s)\n')
+        self.stream.flush()
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -39,3 +39,16 @@ def ros_env_module():
         monkeypatch.delenv('ROS_STATIC_PEERS', raising=False)
         monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
         yield dict(os.environ)
+
+
+@pytest.fixture(autouse=True, scope='session')
+def model_cache_dir(tmp_path_factory):
+    """The derived-model cache of this test run: a fresh folder (0700), never the user's own.
+
+    Set in os.environ, so subprocesses (CLI runs, solver processes) share it.
+    """
+    folder = tmp_path_factory.mktemp('model_cache')
+    folder.chmod(0o700)
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        monkeypatch.setenv('AGHF_MODEL_CACHE', str(folder))
+        yield folder
