@@ -18,9 +18,11 @@ setup(
     python_requires='>=3.10',
     install_requires=['numpy', 'scipy', 'sympy', 'PyYAML', 'matplotlib'],
     extras_require={
-        'test': ['pytest', 'hypothesis', 'mcap', 'mcap-ros2-support', 'rosbags', 'ruff'],
+        'test': ['pytest', 'hypothesis', 'mcap', 'mcap-ros2-support', 'rosbags', 'ruff',
+                 'dask[distributed]'],
         'bench': ['casadi'],
         'mcap': ['mcap', 'mcap-ros2-support'],
+        'dask': ['dask[distributed]'],
     },
     zip_safe=True,
     maintainer='aghf_planner maintainers',

@@ -117,9 +117,9 @@ class FlowModel:
         For ``stats['model_source']``: 'memory' means no derivation or load ran in this plan
         (an earlier plan, or the solver process's warm-up, had the model ready).
         """
-        if self in _SERVED:
+        if _SERVED.get(id(self)) is self:
             return 'memory'
-        _SERVED.add(self)
+        _serve(self)
         return self.origin
 
     @property
@@ -197,7 +197,13 @@ class FlowModel:
         return d
 
 
-_SERVED: weakref.WeakSet[FlowModel] = weakref.WeakSet()
+# The models some plan (or the warm-up) has had, by identity (a model is not hashable).
+_SERVED: weakref.WeakValueDictionary[int, FlowModel] = weakref.WeakValueDictionary()
+
+
+def _serve(model: FlowModel) -> FlowModel:
+    _SERVED[id(model)] = model
+    return model
 
 
 @functools.lru_cache(maxsize=64)
@@ -228,7 +234,7 @@ def warm_up() -> int:
         system = get_system(name)
         columns = complement_columns(system, np.zeros(system.n))
         for free_terminal_time in (False, True):
-            _SERVED.add(flow_model(system, free_terminal_time, columns))
+            _serve(flow_model(system, free_terminal_time, columns))
             ready += 1
     return ready
 

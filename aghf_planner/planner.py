@@ -168,6 +168,7 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
             'polish_restarts': flow.polish_restarts,
             'residual': flow.residual,
             'action': flow.action,
+            'model_source': model.source_for_plan(),
         },
     )
     if status < 0 or status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):

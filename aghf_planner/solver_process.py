@@ -313,6 +313,17 @@ def _die_with_parent() -> None:
         os._exit(0)
 
 
+def _warm_up() -> None:
+    """Have the built-in systems' models ready (from the model cache, or derived) before the
+    first request, so that it pays no derivation."""
+    from .model import warm_up
+
+    try:
+        warm_up()
+    except Exception as exc:  # last fallback: a plan derives what the warm-up could not
+        print(f'solver process: model warm-up failed: {exc}', file=sys.stderr)
+
+
 def _child(cancel_fd: int) -> int:
     _die_with_parent()
     # Ctrl-C in a terminal reaches the whole process group: the node stops this process.
@@ -326,6 +337,7 @@ def _child(cancel_fd: int) -> int:
     os.set_blocking(cancel_fd, False)
     from .planner import plan
 
+    _warm_up()
     reader = _Reader(inp)
     _send(out, ('ready', os.getpid()))
     cancelled: set[int] = set()
