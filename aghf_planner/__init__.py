@@ -1,7 +1,8 @@
 """aghf_planner: motion planning for affine control systems by the affine geometric heat flow.
 
-The front door is :func:`plan` (a :class:`Problem` in, a :class:`PlanResult` out) and
-:func:`load_problem` (a YAML file, an example name or a mapping in, a :class:`Problem` out).
+The front door is :func:`plan` (a :class:`Problem` in, a :class:`PlanResult` out),
+:func:`plan_many` (many problems, in parallel) and :func:`load_problem` (a YAML file, an example
+name or a mapping in, a :class:`Problem` out).
 Nothing here imports ROS. Names are imported on first use (PEP 562), so that a tool which only
 reads results (``aghf_planner.replay``, ``aghf_planner.result``) loads neither sympy nor scipy.
 """
@@ -17,7 +18,7 @@ _EXPORTS = {
     'SystemDefinitionError': 'errors', 'UnknownSystemError': 'errors',
     'UnsafeExpressionError': 'errors',
     'PlanResult': 'result', 'PlanStatus': 'result', 'Snapshot': 'result',
-    'plan': 'planner',
+    'plan': 'planner', 'plan_many': 'batch',
     'EXAMPLES': 'problem', 'Limits': 'problem', 'Problem': 'problem', 'load_problem': 'problem',
     'FlowForm': 'settings', 'SolverSettings': 'settings',
     'BUILTIN_SYSTEMS': 'systems', 'System': 'systems', 'get_system': 'systems',
@@ -27,6 +28,7 @@ __all__ = sorted(_EXPORTS)
 __version__ = '0.1.0'
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from .batch import plan_many  # noqa: F401
     from .errors import (  # noqa: F401
         AghfError,
         LimitExceededError,

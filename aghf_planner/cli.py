@@ -212,7 +212,7 @@ def _dask_client(address: str):
         raise UsageError('--dask: the dask extra is not installed '
                          '(pip install "aghf_planner[dask]")') from None
     try:
-        return Client(address, timeout=10)
+        return Client(address)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise UsageError(f'--dask: cannot connect to {address!r} '
                          f'({" ".join(str(exc).split()) or type(exc).__name__})') from None
@@ -248,7 +248,7 @@ class Progress:
             return
         seconds = time.monotonic() - self._start
         self.stream.write(('\n' if self.live else '') + f'{self.done} of {self.total} problems '
-                          f'planned, {self.failed} failed, in {seconds:.1f} s '
+                          f'done, {self.failed} failed, in {seconds:.1f} s '
                           f'({self.done / max(seconds, 1e-9):.1f} plans/s)\n')
         self.stream.flush()
 
