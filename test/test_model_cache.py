@@ -299,3 +299,20 @@ def test_function_bound_to_an_unknown_object_is_not_cached():
     exec('def f(x):\n    return helper(x)\n', namespace)  # no source in linecache
     with pytest.raises(model_cache.UncacheableError):
         model_cache.function_record(namespace['f'])
+
+
+@pytest.mark.parametrize('setting', ['off', 'cache'])
+def test_solver_process_answers_its_first_request_without_deriving(tmp_path, monkeypatch,
+                                                                   setting):
+    from aghf_planner.solver_process import SolverProcess
+
+    monkeypatch.setenv(model_cache.ENV, 'off' if setting == 'off' else str(tmp_path / 'c'))
+    solver = SolverProcess()
+    try:
+        first = solver.plan(ap.load_problem('parallel_parking'), timeout=120.0)
+        other = solver.plan(ap.load_problem('double_integrator_free_velocity'), timeout=120.0)
+    finally:
+        solver.close()
+    assert first.success and other.success
+    # The warm-up had both models ready before the solver process said it was ready.
+    assert (first.stats['model_source'], other.stats['model_source']) == ('memory', 'memory')
