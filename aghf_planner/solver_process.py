@@ -137,6 +137,7 @@ class SolverProcess:
         self._seq = 0
         self.started = 0
         self.start()
+        _warm_up_parent()
 
     @property
     def pid(self) -> int | None:
@@ -311,6 +312,14 @@ def _die_with_parent() -> None:
             pass
     if os.getppid() == 1:
         os._exit(0)
+
+
+def _warm_up_parent() -> None:
+    """In the node: the built-in systems known (parsed, or from the model cache), so that
+    checking the first request of one needs neither sympy nor a parse."""
+    from .systems import warm_up
+
+    warm_up()
 
 
 def _warm_up() -> None:

@@ -333,6 +333,13 @@ def _unknown_message(name: Any) -> str:
     )
 
 
+def warm_up() -> None:
+    """Load every built-in system once: parsed now (sympy imported), or known from the model
+    cache; so that a long-lived process (the node) pays neither on its first request."""
+    for name in BUILTIN_SYSTEMS:
+        get_system(name)
+
+
 def get_system(spec: str | Mapping[str, Any]) -> System:
     """A built-in system by name, or a user's system from its mapping."""
     if isinstance(spec, str):

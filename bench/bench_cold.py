@@ -8,7 +8,9 @@ Measures, with the model cache warm (the system derived by an earlier process) a
 - the first plan of a process: ``plan(parallel_parking)`` timed inside a fresh interpreter
   after its imports (derivation or cache load included);
 - the whole ``aghf-plan --example parallel_parking -o plan.json`` process, start to exit;
-- the import time of the modules that dominate (``python -X importtime``).
+- the import time of the modules that dominate (``python -X importtime``);
+- with ``--node``: the planner node's first and second service requests (round trip, over DDS
+  on loopback), sent once the node has been up for :data:`NODE_SETTLE` seconds.
 
 Wall-clock medians, and CPU (user + system) medians, which a loaded machine inflates less.
 :func:`cold` returns the numbers, for ``bench/bench_plan.py`` to print in its run.
@@ -28,6 +30,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+NODE_SETTLE = 5.0
 
 FIRST_PLAN = (
     'import time, json, resource\n'
@@ -97,6 +100,37 @@ def cold(repeats: int = 10) -> dict:
     return results
 
 
+def node_first_request(cache: str) -> dict:
+    """Round trips of a new node's first two parking requests; ``cache``: a folder or 'off'."""
+    sys.path.insert(0, str(ROOT / 'test'))
+    sys.path.insert(0, str(ROOT / 'bench'))
+    from soak import isolated_env
+
+    env = isolated_env()
+    env['AGHF_MODEL_CACHE'] = cache
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
+    import rclpy
+    from planner_harness import PlannerClient, PlannerProcess, parking_request
+
+    with tempfile.TemporaryDirectory() as folder:
+        node = PlannerProcess(env, Path(folder) / 'node.log')
+        rclpy.init()
+        client = PlannerClient('aghf_bench_cold_client')
+        try:
+            client.wait_for_planner(node, timeout=120.0)
+            time.sleep(NODE_SETTLE)
+            trips = []
+            for _ in range(2):
+                t0 = time.perf_counter()
+                response = client.call(parking_request(), timeout=120.0)
+                trips.append(time.perf_counter() - t0)
+        finally:
+            client.destroy()
+            rclpy.shutdown()
+            node.stop()
+    return {'first_s': trips[0], 'second_s': trips[1], 'error_code': response.error_code}
+
+
 def python_startup(repeats: int) -> float:
     """Median wall seconds of ``python -c pass`` (the floor of any process)."""
     return _median([_run([sys.executable, '-c', 'pass'], dict(os.environ))[0]
@@ -130,10 +164,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--repeats', type=int, default=10)
     parser.add_argument('--json', type=Path, help='also write the numbers as JSON')
+    parser.add_argument('--node', action='store_true', help="also the node's first request")
     args = parser.parse_args()
     results = cold(args.repeats)
     startup = python_startup(args.repeats)
     print(markdown(results, startup))
+    if args.node:
+        with tempfile.TemporaryDirectory(prefix='aghf-bench-cache-') as folder:
+            os.chmod(folder, 0o700)
+            rows = {'warm cache': (node_first_request(folder), node_first_request(folder))[1],
+                    'cache off': node_first_request('off')}
+        results['node'] = rows
+        print('\n| node, a service request (round trip) | warm cache | cache off |\n'
+              '|---|---|---|')
+        for key, label in (('first_s', 'first request'), ('second_s', 'second request')):
+            print(f'| {label} | {rows["warm cache"][key] * 1e3:.0f} ms | '
+                  f'{rows["cache off"][key] * 1e3:.0f} ms |')
     print(f'\n(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)')
     if args.json:
         args.json.write_text(json.dumps({'cold': results, 'python_startup_s': startup},
