@@ -73,9 +73,9 @@ class ArrayFunction:
             raise ValueError(f'malformed cached array function ({exc})') from None
         if (fn is None) != (not index) or any(not 0 <= i < int(np.prod(shape)) for i in index):
             raise ValueError('malformed cached array function (index)')
-        self = cls.__new__(cls)
-        self._setup(shape, index, fn)
-        return self
+        restored = cls.__new__(cls)
+        restored._setup(shape, index, fn)
+        return restored
 
     def __call__(self, *columns: np.ndarray) -> np.ndarray:
         count = len(columns[0])

@@ -55,7 +55,7 @@ class UncacheableError(ValueError):
 def cache_dir() -> Path | None:
     """The cache folder, created if need be, or None when the cache is off or not safe to use."""
     setting = os.environ.get(ENV, '').strip()
-    if setting.lower() in OFF:
+    if setting.lower() in OFF or code_version() is None:
         return None
     if setting:
         path = Path(setting).expanduser()
@@ -96,15 +96,20 @@ def _warn_once(message: str) -> None:
 
 
 @functools.cache
-def code_version() -> str:
-    """A hash of everything a derived model depends on besides the system."""
+def code_version() -> str | None:
+    """A hash of everything a derived model depends on besides the system; None if the
+    sources cannot be read (a zipped install: then there is no cache)."""
     digest = hashlib.sha256()
     digest.update(f'python {sys.version_info[0]}.{sys.version_info[1]}\n'.encode())
     here = Path(__file__).resolve().parent
-    for name in _VERSIONED_MODULES:
-        digest.update((here / f'{name}.py').read_bytes())
-    digest.update(_package_version_text('sympy'))
-    digest.update(_package_version_text('numpy'))
+    try:
+        for name in _VERSIONED_MODULES:
+            digest.update((here / f'{name}.py').read_bytes())
+        digest.update(_package_version_text('sympy'))
+        digest.update(_package_version_text('numpy'))
+    except (OSError, ImportError) as exc:
+        _warn_once(f'model cache: cannot tell the code version ({exc}); the cache is off')
+        return None
     return digest.hexdigest()
 
 
