@@ -262,7 +262,11 @@ def _store_model(model: FlowModel, key: str) -> None:
 
 
 def _encode(value: Any) -> Any:
-    """A field of a :class:`FlowModel` as JSON-able data (see :func:`_decode`)."""
+    """A field of a :class:`FlowModel` as JSON-able data (see :func:`_decode`).
+
+    A field of another type makes the model uncacheable (it still works, derived in every
+    process): give that type a tag here and in :func:`_decode`.
+    """
     if isinstance(value, ArrayFunction):
         return {'array': value.record()}
     if isinstance(value, tuple):
@@ -271,6 +275,8 @@ def _encode(value: Any) -> Any:
         return {'slice': [value.start, value.stop, value.step]}
     if isinstance(value, types.FunctionType):
         return {'function': model_cache.function_record(value)}
+    if isinstance(value, np.ndarray) and value.dtype.kind in 'biuf':
+        return {'ndarray': [value.dtype.str, list(value.shape), value.ravel().tolist()]}
     if value is None or isinstance(value, (bool, int, float, str)):
         return {'value': value}
     raise model_cache.UncacheableError(f'a field of type {type(value).__name__}')
@@ -286,6 +292,9 @@ def _decode(data: Any) -> Any:
         return slice(*value)
     if tag == 'function':
         return model_cache.restore_function(value)
+    if tag == 'ndarray':
+        dtype, shape, flat = value
+        return np.array(flat, dtype=np.dtype(dtype)).reshape(shape)
     if tag == 'value' and (value is None or isinstance(value, (bool, int, float, str))):
         return value
     raise ValueError(f'unknown tag {tag!r}')

@@ -166,8 +166,12 @@ def store(kind: str, key: str, data: Any) -> bool:
         return False
     import tempfile
 
-    text = json.dumps({'version': code_version(), 'kind': kind, 'key': _key_hash(key),
-                       'data': data}, separators=(',', ':'), allow_nan=False)
+    try:
+        text = json.dumps({'version': code_version(), 'kind': kind, 'key': _key_hash(key),
+                           'data': data}, separators=(',', ':'), allow_nan=False)
+    except (TypeError, ValueError) as exc:  # not JSON-able (a NaN among numbers): not cached
+        log.info('model cache: %s entry not written (%s)', kind, exc)
+        return False
     if len(text) > MAX_ENTRY_BYTES:
         return False
     path = _entry_path(folder, kind, key)

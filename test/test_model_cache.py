@@ -316,3 +316,9 @@ def test_solver_process_answers_its_first_request_without_deriving(tmp_path, mon
     assert first.success and other.success
     # The warm-up had both models ready before the solver process said it was ready.
     assert (first.stats['model_source'], other.stats['model_source']) == ('memory', 'memory')
+
+
+@pytest.mark.parametrize('data', [{'x': float('nan')}, {'x': object()}])
+def test_data_that_is_not_json_is_not_stored(cache, data):
+    assert model_cache.store('odd', 'key', data) is False
+    assert model_cache.load('odd', 'key') is None
