@@ -34,8 +34,10 @@ def plan_many(problems: Iterable[ProblemLike], executor: Executor | None = None,
     """Plan every problem, in parallel; the results in the order of ``problems``.
 
     ``executor`` runs the plans (default: a process per core, or ``workers`` processes, shut
-    down at the end; an executor given is left running). ``timeout`` bounds each plan's seconds;
-    ``solver`` overrides solver settings of every problem, as in :func:`aghf_planner.plan`.
+    down at the end; an executor given is left running, and ``workers`` then says how many of
+    its plans run at once, which sizes the tasks in flight). ``timeout`` bounds each plan's
+    seconds; ``solver`` overrides solver settings of every problem, as in
+    :func:`aghf_planner.plan`.
     Never raises for a bad problem or a failed plan: its result says what went wrong.
     """
     results: dict[int, PlanResult] = dict(

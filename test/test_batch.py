@@ -1,6 +1,7 @@
 """Batches: plan_many on local processes, on any executor and on a Dask cluster gives what plan()
 gives, in input order, every failure included; aghf-plan --batch writes one line per problem."""
 
+import io
 import json
 import os
 import subprocess
@@ -188,3 +189,23 @@ def test_cli_batch_usage_errors_are_one_line(tmp_path, args, message):
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert message in proc.stderr
+
+
+class Terminal(io.StringIO):
+    """A text stream that says it is a terminal (for the progress bar)."""
+
+    def isatty(self):
+        return True
+
+
+@pytest.mark.parametrize('stream, live', [(Terminal(), True), (io.StringIO(), False)])
+def test_progress_bar_is_drawn_on_a_terminal_only(stream, live):
+    from aghf_planner.cli import Progress
+
+    bar = Progress(4, stream)
+    for done in range(1, 5):
+        bar.update(done, failed=done // 2)
+    bar.close()
+    text = stream.getvalue()
+    assert ('\r[' + '#' * Progress.WIDTH + '] 4/4  2 failed' in text) == live
+    assert text.splitlines()[-1].startswith('4 of 4 problems done, 2 failed, in ')
