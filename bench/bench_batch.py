@@ -6,7 +6,9 @@
 The batch is a small trajectory library: the parallel-parking problem (free T, N = 100) to
 goals spread over ``y`` in [0.6, 1.4] and ``theta`` in [-0.3, 0.3]. Every mode plans the same
 batch, models derived beforehand (the disk cache warm), and the wall time includes starting
-and ending the pool. Each mode's results are checked against the serial ones.
+and ending the pool. CPU per plan counts this process and the pool's workers (not Dask's), so
+it shows the cost of spreading a batch even on a machine that others load. Each mode's results
+are checked against the serial ones.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -37,10 +40,18 @@ def library(count: int) -> list[dict]:
             for i in range(count)]
 
 
-def timed(run) -> tuple[float, list]:
-    t0 = time.perf_counter()
+def _cpu() -> float:
+    """CPU seconds of this process and of its children that ended (pool workers, once shut)."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed(run) -> tuple[float, float, list]:
+    """Wall and CPU seconds of ``run()`` (CPU: this process and the workers it ended)."""
+    c0, t0 = _cpu(), time.perf_counter()
     results = run()
-    return time.perf_counter() - t0, results
+    return time.perf_counter() - t0, _cpu() - c0, results
 
 
 def same(results: list, reference: list) -> bool:
@@ -55,17 +66,17 @@ def bench(count: int, workers: list[int], dask: bool) -> list[dict]:
     problems = library(count)
     ap.plan(problems[0])  # the model in memory (and on disk for the workers)
     rows = []
-    seconds, reference = timed(lambda: [ap.plan(p) for p in problems])
-    rows.append({'mode': 'one process, plan() in a loop', 'seconds': seconds})
+    seconds, cpu, reference = timed(lambda: [ap.plan(p) for p in problems])
+    rows.append({'mode': 'one process, plan() in a loop', 'seconds': seconds, 'cpu_s': cpu})
     for k in workers:
-        seconds, results = timed(lambda k=k: ap.plan_many(problems, workers=k))
+        seconds, cpu, results = timed(lambda k=k: ap.plan_many(problems, workers=k))
         rows.append({'mode': f'plan_many, {k} local process{"es" if k > 1 else ""}',
-                     'seconds': seconds, 'same': same(results, reference)})
+                     'seconds': seconds, 'cpu_s': cpu, 'same': same(results, reference)})
     k = max(workers)
     with ThreadPoolExecutor(k) as pool:
-        seconds, results = timed(lambda: ap.plan_many(problems, pool))
+        seconds, cpu, results = timed(lambda: ap.plan_many(problems, pool))
     rows.append({'mode': f'plan_many, {k} threads (for contrast: the GIL)', 'seconds': seconds,
-                 'same': same(results, reference)})
+                 'cpu_s': cpu, 'same': same(results, reference)})
     if dask:
         from distributed import Client, LocalCluster
 
@@ -75,10 +86,10 @@ def bench(count: int, workers: list[int], dask: bool) -> list[dict]:
                           scheduler_kwargs={'dashboard': False}) as cluster, \
                 Client(cluster) as client:
             client.run(ap.plan, problems[0])  # workers import the core and load the model
-            seconds, results = timed(lambda: ap.plan_many(problems, client.get_executor(),
-                                                          workers=k))
+            seconds, _, results = timed(lambda: ap.plan_many(problems, client.get_executor(),
+                                                             workers=k))
         rows.append({'mode': f'plan_many, Dask LocalCluster of {k} worker processes',
-                     'seconds': seconds, 'same': same(results, reference)})
+                     'seconds': seconds, 'cpu_s': None, 'same': same(results, reference)})
     for row in rows:
         row['plans_per_s'] = count / row['seconds']
         row['speedup'] = rows[0]['seconds'] / row['seconds']
@@ -87,11 +98,12 @@ def bench(count: int, workers: list[int], dask: bool) -> list[dict]:
 
 def markdown(rows: list[dict], count: int) -> str:
     lines = [f'| {count} parking plans (N = 100) | wall | plans/s | vs one process | '
-             'same results |', '|---|---|---|---|---|']
+             'CPU per plan | same results |', '|---|---|---|---|---|---|']
     for r in rows:
         same_text = {True: 'yes', False: '**no**', None: '(reference)'}[r.get('same')]
+        cpu = '-' if r['cpu_s'] is None else f'{r["cpu_s"] / count * 1e3:.0f} ms'
         lines.append(f'| {r["mode"]} | {r["seconds"]:.2f} s | {r["plans_per_s"]:.1f} | '
-                     f'{r["speedup"]:.2f}x | {same_text} |')
+                     f'{r["speedup"]:.2f}x | {cpu} | {same_text} |')
     return '\n'.join(lines)
 
 
