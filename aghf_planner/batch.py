@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Iterator, Mapping
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future, wait
 from typing import Any
 
 from .result import PlanResult, PlanStatus
@@ -52,10 +52,8 @@ def iter_plans(problems: Iterable[ProblemLike], executor: Executor | None = None
     be a generator, and at most a few tasks per worker are submitted at any time)."""
     own = executor is None
     if own:
-        from concurrent.futures import ProcessPoolExecutor
-
         workers = workers or os.cpu_count() or 1
-        executor = ProcessPoolExecutor(max_workers=workers)
+        executor = _local_pool(workers)
     window = max(IN_FLIGHT_PER_WORKER * (workers or os.cpu_count() or 1), 16)
     pending: dict[Future, int] = {}
     items = enumerate(problems)
@@ -71,11 +69,11 @@ def iter_plans(problems: Iterable[ProblemLike], executor: Executor | None = None
                 if isinstance(problem, PlanResult):
                     yield index, problem
                     continue
-                try:
-                    pending[executor.submit(plan_one, problem, timeout, solver)] = index
-                except RuntimeError as exc:  # the executor is shut down or broken
-                    yield index, failure(PlanStatus.INTERNAL_ERROR,
-                                         f'internal error: could not submit the plan ({exc})')
+                executor, submitted = _submit(executor, own, workers, problem, timeout, solver)
+                if isinstance(submitted, PlanResult):
+                    yield index, submitted
+                else:
+                    pending[submitted] = index
             if not pending:
                 return
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -86,6 +84,31 @@ def iter_plans(problems: Iterable[ProblemLike], executor: Executor | None = None
             future.cancel()
         if own:
             executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _submit(executor: Executor, own: bool, workers: int | None, problem: ProblemLike,
+            timeout: float | None, solver: Mapping[str, Any]
+            ) -> tuple[Executor, Future | PlanResult]:
+    """Submit one plan: (the executor, its future), or a failed result if the executor takes
+    no more work. A pool of our own that broke (a worker died: the plans it was running are
+    failures) is replaced by a new one, so that the rest of the batch goes on."""
+    try:
+        return executor, executor.submit(plan_one, problem, timeout, solver)
+    except BrokenExecutor as exc:
+        if own:
+            executor.shutdown(wait=False, cancel_futures=True)
+            return _submit(_local_pool(workers), False, workers, problem, timeout, solver)
+        error: RuntimeError = exc
+    except RuntimeError as exc:  # shut down
+        error = exc
+    return executor, failure(PlanStatus.INTERNAL_ERROR, 'internal error: could not submit the '
+                             f'plan ({type(error).__name__}: {error})')
+
+
+def _local_pool(workers: int) -> Executor:
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=workers)
 
 
 def in_order(results: Iterable[tuple[int, PlanResult]]) -> Iterator[tuple[int, PlanResult]]:

@@ -209,3 +209,31 @@ def test_progress_bar_is_drawn_on_a_terminal_only(stream, live):
     text = stream.getvalue()
     assert ('\r[' + '#' * Progress.WIDTH + '] 4/4  2 failed' in text) == live
     assert text.splitlines()[-1].startswith('4 of 4 problems done, 2 failed, in ')
+
+
+class KillsItsWorker:
+    """A problem whose unpickling ends the worker process at once (as the OOM killer would)."""
+
+    def __reduce__(self):
+        return os._exit, (3,)
+
+
+def test_a_worker_that_dies_fails_its_plans_and_a_new_pool_goes_on():
+    problems = ['double_integrator_free_velocity', KillsItsWorker(),
+                *['double_integrator_free_velocity'] * 24]
+    results = ap.plan_many(problems, workers=1)
+    assert len(results) == len(problems)
+    assert results[1].status is ap.PlanStatus.INTERNAL_ERROR
+    assert 'did not come back from its worker' in results[1].message
+    assert all(r.success or r.status is ap.PlanStatus.INTERNAL_ERROR for r in results)
+    assert results[-1].success, 'the problems after the break were not planned'
+
+
+def test_a_given_executor_that_breaks_fails_the_rest_without_raising():
+    with ProcessPoolExecutor(1) as executor:
+        results = ap.plan_many(['double_integrator_free_velocity', KillsItsWorker(),
+                                *['double_integrator_free_velocity'] * 20], executor)
+    assert len(results) == 22
+    assert results[1].status is ap.PlanStatus.INTERNAL_ERROR
+    assert results[-1].status is ap.PlanStatus.INTERNAL_ERROR
+    assert 'Broken' in results[-1].message
