@@ -169,8 +169,9 @@ READER_SCRIPT = textwrap.dedent("""
     import json, sys, time
     from aghf_planner import model_cache
     seen = {'none': 0, 'whole': 0, 'torn': 0}
-    deadline = time.monotonic() + float(sys.argv[1])
-    while time.monotonic() < deadline:
+    start = time.monotonic()
+    while time.monotonic() < start + float(sys.argv[1]) or (
+            not seen['whole'] and time.monotonic() < start + 60):
         data = model_cache.load('race', 'one key')
         if data is None:
             seen['none'] += 1
