@@ -6,8 +6,8 @@ one task (a problem is small to send, a plan is tens of milliseconds): by defaul
 returns ``concurrent.futures`` futures serves as well, such as a Dask ``distributed`` cluster's
 ``Client(address).get_executor()`` for more than one machine (``aghf-plan --dask``). Problems
 are sent as they are given (mappings are parsed by the worker), a bounded number at a time, and
-every problem gets a result: a plan that fails, a bad problem, a worker that dies are failures
-of that problem, never of the batch.
+every problem gets a result: a plan that fails or a bad problem is a failure of that problem, a
+worker that dies one of the plans it was running, never of the batch.
 """
 
 from __future__ import annotations
