@@ -21,12 +21,13 @@ setup(
         # The tests cover every extra: recording and replay (mcap), plots (plot);
         # colcon-common-extensions: test/test_colcon.py builds this repo with colcon.
         'test': ['pytest', 'hypothesis', 'ruff', 'mcap', 'mcap-ros2-support', 'rosbags',
-                 'matplotlib', 'colcon-common-extensions'],
+                 'matplotlib', 'colcon-common-extensions', 'dask[distributed]'],
         'bench': ['casadi'],
         # FlowRecorder writes with mcap and rosbags' typestore; aghf-replay reads with
         # mcap_ros2's decoder.
         'mcap': ['mcap', 'mcap-ros2-support', 'rosbags'],
         'plot': ['matplotlib'],
+        'dask': ['dask[distributed]'],
     },
     zip_safe=True,
     maintainer='aghf_planner maintainers',

@@ -7,6 +7,8 @@ names the offending field, the same line the CLI prints and the node answers wit
 from __future__ import annotations
 
 import itertools
+import math
+import numbers
 import reprlib
 
 SHOWN_CHARACTERS = 40
@@ -77,3 +79,21 @@ class UnsafeExpressionError(SystemDefinitionError):
 
 class LimitExceededError(ProblemError):
     """A request is over one of the configured resource limits (grid points, dimension, size)."""
+
+
+def finite_float(value: object, where: str, error: type[Exception] = SystemDefinitionError
+                 ) -> float:
+    """A plain number (int of any size, float; not a bool) as a finite float, or ``error``.
+
+    An integer beyond a double's range (a 400-digit literal) is refused in one line rather than
+    overflowing; the message shows at most a few dozen characters of the value.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise error(f'{where}: expected a number, got {type(value).__name__}')
+    try:
+        out = float(value)
+    except OverflowError:
+        raise error(f"{where}: {shown(value)} is too large (beyond a double's range)") from None
+    if not math.isfinite(out):
+        raise error(f'{where}: expected a finite number, got {shown(value)}')
+    return out

@@ -351,6 +351,7 @@ class _Run:
             'residual': flow.residual,
             'action': flow.action,
             'stages': [st.as_dict() for st in attempt.stages],
+            'model_source': model.source_for_plan(),
         }
         fields.setdefault('curve', flow.curve)
         return PlanResult(

@@ -15,8 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import LimitExceededError, ProblemError, shown, shown_list
-from .expressions import finite_float
+from .errors import LimitExceededError, ProblemError, finite_float, shown, shown_list
 from .obstacles import Obstacles, bounds_from_spec, obstacles_from_spec
 from .settings import MAX_PATH_STEPS, RENAMED, SETTING_BOUNDS, SolverSettings
 from .systems import System, get_system
