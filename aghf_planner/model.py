@@ -395,6 +395,8 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
 def _gradient(expr: sympy.Expr, x: list[sympy.Symbol]) -> list[sympy.Expr]:
     """The derivatives of ``expr`` in each of ``x``; those it does not depend on are 0 at once
     (a dense system's Hessians are mostly zero entries, and sympy's diff has a cost per call)."""
+    import sympy
+
     depends = expr.free_symbols if expr != 0 else set()
     return [sympy.diff(expr, xi) if xi in depends else sympy.S.Zero for xi in x]
 
