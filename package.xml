@@ -40,10 +40,11 @@
   <!-- MCAP recording and replay: a pip key; it installs the mcap library too (which has no
        key of its own). -->
   <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- The recorder writes every message but nav_msgs/Path with rosbags' typestore. -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-rosbags-pip</test_depend>
 
   <member_of_group>rosidl_interface_packages</member_of_group>
 

@@ -50,7 +50,7 @@ def _problem_file(tmp_path, **solver):
 def test_the_example_over_the_service(ros_env_module, planner):
     code, out, err, _ = run_client(ros_env_module, '--example', 'parallel_parking', '--wait', '30')
     assert code == 0, err + planner.output()
-    assert out.startswith('NONE: T = 1.41'), out
+    assert out.startswith('NONE: T = 1.407'), out
     assert 'E = 2' in out and 'endpoint error = 0.01' in out
 
 
@@ -113,7 +113,7 @@ def test_the_console_script_with_record(ros_env_module, planner):
                           env=ros_env_module, stdin=subprocess.DEVNULL, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.startswith('NONE: T = 1.41')
+    assert done.stdout.startswith('NONE: T = 1.407')
     # Recorded, or told why not; the plan stands either way.
     assert 'recording: ' in done.stdout or 'not recorded' in done.stderr
 
@@ -131,6 +131,6 @@ def test_the_readmes_planner_client_example_runs(ros_env_module, planner):
                           stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stderr + planner.output()
     lines = done.stdout.splitlines()
-    assert lines[0].startswith('NONE 1.41') and lines[0].endswith('(100, 1)'), lines[0]
+    assert lines[0].startswith('NONE 1.407') and lines[0].endswith('(100, 1)'), lines[0]
     feedback = [tuple(map(float, line.split())) for line in lines[1:]]
     assert len(feedback) >= 2 and feedback[0][0] == 0.0

@@ -124,7 +124,7 @@ def test_the_installed_node_plans(workspace, installed_env, tmp_path):
                               stdin=subprocess.DEVNULL, capture_output=True, text=True,
                               timeout=180)
         assert done.returncode == 0, done.stderr + node.output()
-        assert done.stdout.startswith('NONE: T = 1.41'), done.stdout
+        assert done.stdout.startswith('NONE: T = 1.407'), done.stdout
     finally:
         client.destroy()
         rclpy.try_shutdown()

@@ -202,7 +202,7 @@ def test_an_unreachable_goal_in_the_fixed_time_is_not_converged_naming_terminal_
     assert answer.error_code == ErrorCode.NOT_CONVERGED, answer.error_msg
     assert 'misses the goal' in answer.error_msg
     assert 'terminal_time' in answer.error_msg and 'free_terminal_time' in answer.error_msg
-    assert answer.endpoint_error > 1 and len(answer.path.poses) == 30  # the path still comes
+    assert answer.endpoint_error > 1 and len(answer.path.poses) >= 30  # the path still comes
 
 
 # --- recording folders ---------------------------------------------------------------------------
@@ -219,7 +219,7 @@ def test_a_missing_or_unwritable_recording_dir_gives_a_plan_with_a_warning(clien
     finally:
         _set_parameter(client, 'recording_dir', str(tmp_path))
     assert answer.error_code == ErrorCode.NONE, answer.error_msg
-    assert answer.recording == '' and len(answer.path.poses) == 30
+    assert answer.recording == '' and len(answer.path.poses) >= 30
     assert 'not recorded' in answer.error_msg and str(folder) in answer.error_msg
     assert not folder.exists()
 
@@ -247,16 +247,26 @@ def test_a_timed_out_plan_leaves_no_worker_and_the_next_plan_works(client, plann
     _plans(client)
 
 
-# A step the core does not interrupt: x' = exp(exp(exp(exp(x))))*y overflows, and scipy's BDF
-# shrinks its step inside one call of step() for minutes, while the flow checks its time limit
-# and cancel flag only between steps (flow.py). Only killing its process ends it.
-STUCK_SYSTEM = {'states': ['x', 'y'], 'controls': ['u'], 'drift': ['exp(exp(exp(exp(x))))*y', 0],
-                'inputs': [[0], [1]]}
+# A step the core cannot interrupt: sympy deriving a 14-state system whose one input column is
+# dense in the state (seconds of symbolic work in one call; bench/bench_derivation.py).
+STUCK_N = 14
+
+
+def _dense_entry(i: int) -> str:
+    others = ' + '.join(f'{(j + 1) / 10:g}*x{j}' for j in range(STUCK_N) if j != i)
+    return f'1 + sin({others})/10*cos(x{i})'
+
+
+STUCK_SYSTEM = {
+    'states': [f'x{i}' for i in range(STUCK_N)], 'controls': ['u'],
+    'drift': [f'x{(i + 1) % STUCK_N}' for i in range(STUCK_N)],
+    'inputs': [[_dense_entry(i)] for i in range(STUCK_N)],
+}
 
 
 def _stuck_request(kind=PlanMotionService.Request):
-    return kind(system_definition=yaml.safe_dump(STUCK_SYSTEM), start=[0.5, 0.0],
-                goal=[1.0, 0.0], terminal_time=1.0, grid_points=30)
+    return kind(system_definition=yaml.safe_dump(STUCK_SYSTEM), start=[0.0] * STUCK_N,
+                goal=[0.1] + [0.0] * (STUCK_N - 1), terminal_time=1.0, grid_points=30)
 
 
 def test_the_core_itself_stops_a_plan_at_its_time_limit():
@@ -265,7 +275,8 @@ def test_the_core_itself_stops_a_plan_at_its_time_limit():
     problem = load_problem({'system': {'states': ['x', 'y'], 'controls': ['u'],
                                        'drift': ['1/x', 0], 'inputs': [[0], [1]]},
                             'start': [-1.0, 0.0], 'goal': [1.0, 0.0], 'terminal_time': 1.0,
-                            'solver': {'grid_points': 30}})
+                            # scipy's flow, whose one step through the pole runs long
+                            'solver': {'grid_points': 30, 'coarse_grid_points': 0}})
     solver = SolverProcess()
     try:
         warm = solver.plan(load_problem(parking_mapping(grid_points=30)), timeout=60.0)

@@ -533,7 +533,7 @@ def _check_answer(answer, expected):
             assert answer.error_msg in KNOWN_INTERNAL_ERRORS, answer.error_msg
     if code in (ErrorCode.NONE, ErrorCode.NOT_CONVERGED):
         points = len(answer.controls.points)
-        assert points >= 2 and len(answer.path.poses) == points
+        assert points >= 2 and len(answer.path.poses) >= points
         assert math.isfinite(answer.terminal_time) and answer.terminal_time > 0
         assert math.isfinite(answer.energy) and math.isfinite(answer.endpoint_error)
         if code == ErrorCode.NOT_CONVERGED:

@@ -224,7 +224,7 @@ def test_kinked_functions_plan_on_the_node(client, function):
               'inputs': [[0], [1]]}
     answer = client.call(definition_request(system, [0.0, 0.0], [1.0, 0.0]))
     assert answer.error_code == ErrorCode.NONE, answer.error_msg
-    assert len(answer.path.poses) == 30
+    assert len(answer.path.poses) >= 30
 
 
 def test_a_dense_state_dependent_input_column_derives_within_the_timeout(client):

@@ -154,10 +154,7 @@ def _at_grid_points():
 
 
 def _at_states():
-    n = LIMITS['max_state_dimension']
-    return PlanMotionService.Request(system='kinematic_car', start=[0.0] * n,
-                                     goal=[1.0, 0.2, 0.0, 0.0], terminal_time=1.0,
-                                     grid_points=30)
+    return chain_request(LIMITS['max_state_dimension'])
 
 
 def _at_definition_length():
@@ -191,7 +188,7 @@ def test_a_request_at_a_limit_plans_within_its_timeout(client, limit):
     assert time.monotonic() - t0 < request.timeout + 5  # the timeout, the kill grace, DDS
     assert answer.error_code == ErrorCode.NONE, answer.error_msg
     assert answer.planning_time <= request.timeout
-    assert len(answer.path.poses) == (request.grid_points or 30)
+    assert len(answer.path.poses) >= (request.grid_points or 30)  # refined where needed
 
 
 def _plan_by_service(client, request):

@@ -136,7 +136,7 @@ def test_action_feedback_decreases_and_the_goal_succeeds(client):
     assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.error_msg
     assert outcome.result.error_code == ErrorCode.NONE
     assert outcome.result.terminal_time == pytest.approx(PAPER_T, rel=0.01)
-    assert len(outcome.result.path.poses) == MEDIUM_SOLVER['grid_points']
+    assert len(outcome.result.path.poses) >= MEDIUM_SOLVER['grid_points']
     assert len(feedback) >= 3
     values = np.array([f.action_value for f in feedback])
     assert np.all(np.diff(values) <= 1e-9 * values[:-1]), values

@@ -28,7 +28,7 @@ import msg_adapters
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.node import LATCHED
-from aghf_planner.ros_client import summary
+from aghf_planner.ros_client import Plan, summary
 from msg_adapters import ErrorCode, arrays_from_trajectory
 
 MAP_TOPIC = '/aghf_test_map'
@@ -67,7 +67,7 @@ def check_corridor(answer, grid):
     assert np.max(np.abs(path[-1] - CORRIDOR_PROBLEM['goal'])) <= 0.02
     assert np.min(grid_distance(path, grid)) >= INFLATION - RESOLUTION / 2
     assert 0 <= answer.clearance < math.inf and answer.min_distance >= INFLATION
-    assert f'clearance = {answer.clearance:.3g}' in summary(answer)
+    assert f'clearance = {answer.clearance:.3g}' in summary(Plan.from_answer(answer))
 
 
 def test_corridor_on_an_occupancy_grid_sent_with_the_request(client):

@@ -1,7 +1,6 @@
 """package.xml against the code: every module the package imports has its rosdep key, every key
 is used, and the pip-only libraries are in setup.py's extras."""
 import ast
-import re
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -40,8 +39,9 @@ NOT_IMPORTED = {
     'rosidl_default_runtime': "aghf_interfaces' generated code at run time",
     'action_msgs': "the action's goal status (rclpy.action), imported by the tests",
 }
-# Python libraries installed from PyPI where no rosdep key fits the import name.
-PIP_ONLY = {'mcap': 'mcap'}
+# Python libraries installed from PyPI where no rosdep key fits the import name: each in a
+# setup.py extra (dask's distributed runs `aghf-plan --batch --dask`, the dask extra).
+PIP_ONLY = {'mcap': 'mcap', 'distributed': 'dask[distributed]'}
 
 
 def _dependencies() -> dict[str, set[str]]:
@@ -85,7 +85,7 @@ def _key(module: str) -> str:
 def test_every_module_the_package_runs_has_a_run_dependency():
     run = _dependencies()['run']
     missing = {m: sorted(files) for m, files in _imports(RUN_CODE).items()
-               if m not in BUILT_HERE and _key(m) not in run}
+               if m not in BUILT_HERE and _key(m) not in run and m not in PIP_ONLY}
     assert missing == {}, f'imported but not an exec_depend/depend: {missing}'
 
 
@@ -122,8 +122,9 @@ def test_the_interface_packages_dependencies_are_the_root_packages_too():
 @pytest.mark.parametrize('module, package', sorted(PIP_ONLY.items()))
 def test_a_library_without_its_own_key_is_in_the_setup_py_extras(module, package):
     assert module in _imports(RUN_CODE)
-    extras = re.search(r"'mcap': \[([^\]]*)\]", (ROOT / 'setup.py').read_text())
-    assert extras and f"'{package}'" in extras[1]
+    setup_py = (ROOT / 'setup.py').read_text()
+    extras = setup_py[setup_py.index('extras_require'):]
+    assert f"'{package}'" in extras[: extras.index('}')]
 
 
 def test_the_readme_rosdep_line_ignores_the_workspace_sources():
