@@ -232,11 +232,13 @@ class _Run:
             raise _Stopped(PlanStatus.TIMEOUT, 'the time limit ran out while tightening the plan')
 
     def snapshot(self, disc: Discretization, s: float, action: float, X: np.ndarray,
-                 stage: int = 0) -> None:
+                 stage: int = 0, endpoint_error: float = float('nan')) -> None:
+        """Hand the curve to ``on_snapshot`` (the recorder, the node's feedback)."""
         if self.on_snapshot is not None:
             tt = disc.true_time(X)
             n = self.problem.system.n
-            self.on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1]), stage))
+            self.on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1]), stage,
+                                      _penalty_of(disc), endpoint_error))
 
     def attempt(self, problem: Problem) -> _Attempt:
         """Flow the initial curve of ``problem`` to its steady state (S3).
@@ -407,7 +409,8 @@ class _Run:
         def on_stage(stage: Stage, disc: Discretization, X: np.ndarray) -> None:
             attempt.stages.append(stage)
             if len(attempt.stages) > 1:
-                self.snapshot(disc, flow.s_final, disc.action(X), X, len(attempt.stages) - 1)
+                self.snapshot(disc, flow.s_final, disc.action(X), X, len(attempt.stages) - 1,
+                              stage.endpoint_error)
 
         try:
             out = self.tighten(attempt.disc, flow.curve, on_stage)

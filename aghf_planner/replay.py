@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,8 +180,10 @@ def _decode_flow(rec: Recording) -> None:
             n = max(len(msg.state_names), 1)
             times = np.asarray(msg.times, dtype=float)
             states = np.asarray(msg.states, dtype=float).reshape(len(times), n)
-            rec.snapshots.append(Snapshot(float(msg.s), float(msg.action_value), times, states,
-                                          float(msg.terminal_time)))
+            rec.snapshots.append(Snapshot(
+                float(msg.s), float(msg.action_value), times, states, float(msg.terminal_time),
+                int(getattr(msg, 'stage', 0)), float(getattr(msg, 'penalty', math.nan)),
+                float(getattr(msg, 'endpoint_error', math.nan))))
         elif topic == '/aghf/plan/controls':
             rec.controls = msg
         else:

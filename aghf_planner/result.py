@@ -27,6 +27,10 @@ class Snapshot:
     terminal_time: float
     stage: int = 0
     """0 during the flow, then the number of the tightening stage (see stages.py)."""
+    penalty: float = float('nan')
+    """The dynamics penalty of the action at this snapshot."""
+    endpoint_error: float = float('nan')
+    """The integrated path's endpoint error after this stage (NaN during the flow)."""
 
 
 @dataclass(frozen=True)

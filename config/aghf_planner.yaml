@@ -7,6 +7,7 @@
     default_penalty: 1000.0       # [1e-3, 1e12]
     default_grid_points: 100      # [3, 100000]
     default_s_max: 1.0            # [1e-6, 1e6]
+    default_tolerance: 0.001      # endpoint miss for NONE, in the goal's units, [1e-12, 1e6]
     planning_timeout: 60.0        # seconds, [0.001, 86400]
     frame_id: map
     # Limits: a request over them is answered INVALID_REQUEST.

@@ -22,7 +22,7 @@ from aghf_planner.settings import SolverSettings
 from .obstacles import constraint_mapping, fill_constraints, recordable
 
 # The solver settings a request carries; every other one is the core's default.
-WIRE_SOLVER_KEYS = ('penalty', 'grid_points', 's_max')
+WIRE_SOLVER_KEYS = ('penalty', 'grid_points', 's_max', 'tolerance')
 UINT32_MAX = 2**32 - 1
 
 _CORE = SolverSettings()
@@ -35,6 +35,7 @@ class RequestDefaults:
     penalty: float = _CORE.penalty
     grid_points: int = _CORE.grid_points
     s_max: float = _CORE.s_max
+    tolerance: float = _CORE.tolerance
     timeout: float = 60.0
     frame_id: str = 'map'
 
@@ -97,6 +98,7 @@ def problem_mapping(request: Any, defaults: RequestDefaults = RequestDefaults())
             'penalty': _or_default(float(request.penalty), defaults.penalty),
             'grid_points': int(_or_default(int(request.grid_points), defaults.grid_points)),
             's_max': _or_default(float(request.s_max), defaults.s_max),
+            'tolerance': _or_default(float(request.tolerance), defaults.tolerance),
         },
         **constraint_mapping(request),
     }
@@ -204,6 +206,7 @@ def request_from_mapping(mapping: Mapping[str, Any], request_type: type, *,
         penalty=settings.penalty if 'penalty' in solver else 0.0,
         grid_points=settings.grid_points if 'grid_points' in solver else 0,
         s_max=settings.s_max if 's_max' in solver else 0.0,
+        tolerance=settings.tolerance if 'tolerance' in solver else 0.0,
         timeout=float(timeout),
         frame_id=frame_id,
         record=record,

@@ -178,9 +178,11 @@ def fill_error(answer: Any, error: BaseException | ErrorCode, message: str = '',
 
 
 def feedback_from_snapshot(snapshot: Snapshot, elapsed: float, feedback_type: type) -> Any:
-    """Action feedback (s, action_value, elapsed) for a snapshot of the flow."""
+    """Action feedback for a snapshot: s, the action, the elapsed time and the stage."""
     return feedback_type(s=float(snapshot.s), action_value=float(snapshot.action),
-                         elapsed=float(elapsed))
+                         elapsed=float(elapsed), stage=int(snapshot.stage),
+                         penalty=float(snapshot.penalty), grid_points=len(snapshot.time),
+                         endpoint_error=float(snapshot.endpoint_error))
 
 
 def arrays_from_trajectory(msg: ControlTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

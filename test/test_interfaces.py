@@ -31,6 +31,7 @@ REQUEST_FIELDS = {
     'penalty': 'double',
     'grid_points': 'uint32',
     's_max': 'double',
+    'tolerance': 'double',
     'timeout': 'double',
     'frame_id': 'string',
     'record': 'boolean',
@@ -89,6 +90,9 @@ def test_message_fields():
         'times': 'sequence<double>',
         'states': 'sequence<double>',
         'terminal_time': 'double',
+        'stage': 'uint32',
+        'penalty': 'double',
+        'endpoint_error': 'double',
     }
 
 
@@ -101,6 +105,10 @@ def test_service_and_action_fields():
         's': 'double',
         'action_value': 'double',
         'elapsed': 'double',
+        'stage': 'uint32',
+        'penalty': 'double',
+        'grid_points': 'uint32',
+        'endpoint_error': 'double',
     }
 
 

@@ -138,11 +138,16 @@ def test_action_feedback_decreases_and_the_goal_succeeds(client):
     assert outcome.result.terminal_time == pytest.approx(PAPER_T, rel=0.01)
     assert len(outcome.result.path.poses) >= MEDIUM_SOLVER['grid_points']
     assert len(feedback) >= 3
-    values = np.array([f.action_value for f in feedback])
+    flow = [f for f in feedback if f.stage == 0]  # the heat flow, then the tightening stages
+    values = np.array([f.action_value for f in flow])
     assert np.all(np.diff(values) <= 1e-9 * values[:-1]), values
-    assert np.all(np.diff([f.s for f in feedback]) > 0)
+    assert np.all(np.diff([f.s for f in flow]) > 0)
     assert np.all(np.diff([f.elapsed for f in feedback]) >= 0)
     assert values[-1] < values[0] / 10
+    stages = [f.stage for f in feedback if f.stage]
+    assert stages == sorted(stages) and all(f.s == flow[-1].s for f in feedback if f.stage)
+    if stages:  # the last is the last stage's (a plan that met the tolerance at once has none)
+        assert feedback[-1].endpoint_error == pytest.approx(outcome.result.endpoint_error)
 
 
 def test_action_cancel_during_the_flow_returns_cancelled_within_a_second(client):

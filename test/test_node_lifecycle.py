@@ -187,6 +187,11 @@ def test_the_parking_plan_sends_its_first_and_last_snapshot_as_feedback(client):
     assert task.feedback[-1].s == pytest.approx(reference[-1].s, rel=1e-12)
     assert task.feedback[-1].s == pytest.approx(expected.stats['s_final'], rel=1e-12)
     assert task.feedback[-1].action_value == pytest.approx(reference[-1].action, rel=1e-9)
+    # The last is the last tightening stage: its number, penalty, grid and endpoint error.
+    last = task.feedback[-1]
+    assert last.stage == reference[-1].stage == len(expected.stats['stages']) - 1 >= 1
+    assert last.grid_points == len(expected.time) and last.penalty == reference[-1].penalty
+    assert last.endpoint_error == pytest.approx(expected.endpoint_error, rel=1e-9)
 
 
 def test_a_recording_is_named_by_its_absolute_path(client, planner):

@@ -57,8 +57,8 @@ def recorded(tmp_path_factory):
 
 
 def rosbags_snapshots(path):
-    """(s, action, states) of /aghf/snapshot via rosbags, its types registered from the
-    schema text embedded in the file."""
+    """(s, action, states, stage, penalty, endpoint error) of /aghf/snapshot via rosbags, its
+    types registered from the schema text embedded in the file."""
     out = []
     with AnyReader([path]) as reader:
         typestore = get_typestore(Stores.EMPTY)
@@ -68,7 +68,8 @@ def rosbags_snapshots(path):
         for conn, _t, raw in reader.messages(connections=conns):
             msg = typestore.deserialize_cdr(raw, conn.msgtype)
             n = len(msg.state_names)
-            out.append((msg.s, msg.action_value, np.asarray(msg.states).reshape(-1, n)))
+            out.append((msg.s, msg.action_value, np.asarray(msg.states).reshape(-1, n),
+                        msg.stage, msg.penalty, msg.endpoint_error))
     return out
 
 
@@ -78,7 +79,8 @@ def mcap_ros2_snapshots(path):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _s, _c, _m, msg in reader.iter_decoded_messages(topics=['/aghf/snapshot']):
             n = len(msg.state_names)
-            out.append((msg.s, msg.action_value, np.asarray(msg.states).reshape(-1, n)))
+            out.append((msg.s, msg.action_value, np.asarray(msg.states).reshape(-1, n),
+                        msg.stage, msg.penalty, msg.endpoint_error))
     return out
 
 
@@ -86,9 +88,11 @@ def test_two_readers_give_the_recorded_snapshots(recorded):
     path, result, seen = recorded
     a, b = rosbags_snapshots(path), mcap_ros2_snapshots(path)
     assert len(a) == len(b) == len(seen) >= 10
-    for (sa, aa, xa), (sb, ab, xb), snap in zip(a, b, seen, strict=True):
+    for (sa, aa, xa, *ra), (sb, ab, xb, *rb), snap in zip(a, b, seen, strict=True):
         assert sa == sb == snap.s
         assert aa == ab == snap.action
+        np.testing.assert_array_equal(ra, rb)
+        np.testing.assert_array_equal(ra, [snap.stage, snap.penalty, snap.endpoint_error])
         np.testing.assert_array_equal(xa, xb)
         np.testing.assert_array_equal(xa, snap.states)
 
@@ -98,11 +102,22 @@ def test_the_flow_in_the_file(recorded):
     snaps = mcap_ros2_snapshots(path)
     s = np.array([x[0] for x in snaps])
     action = np.array([x[1] for x in snaps])
+    stage = np.array([x[3] for x in snaps])
     assert np.all(np.diff(s) >= 0)
-    assert np.all(np.diff(action) <= 1e-9 * action[:-1])  # the action decreases with s
-    assert action[-1] < 0.05 * action[0]
+    flow = stage == 0  # the heat flow: its action decreases with s
+    assert np.all(np.diff(action[flow]) <= 1e-9 * action[flow][:-1])
+    assert action[flow][-1] < 0.05 * action[0]
+    # Then the tightening stages of result.stats, numbered, at the flow's last s, each with
+    # its penalty and the integrated path's endpoint error after it.
+    stages = result.stats['stages'][1:]
+    assert list(stage[~flow]) == list(range(1, len(stages) + 1)) and len(stages) >= 1
+    assert np.all(s[~flow] == s[flow][-1])
+    for snap, recorded_stage in zip([x for x in snaps if x[3]], stages, strict=True):
+        assert snap[4] == recorded_stage['penalty']
+        assert snap[5] == recorded_stage['endpoint_error']
+    assert snaps[-1][5] <= result.settings['tolerance']
     # The first snapshot is the initial curve: the straight line from start to goal.
-    s0, _, x0 = snaps[0]
+    s0, _, x0 = snaps[0][:3]
     assert s0 == 0.0
     np.testing.assert_allclose(x0[:, 1], np.linspace(0, 1, 100), atol=1e-12)
     np.testing.assert_allclose(x0[:, [0, 2]], 0.0, atol=1e-12)

@@ -21,3 +21,14 @@ float64[] states
 
 # Current estimate of the terminal time T; for a fixed terminal time, the fixed T.
 float64 terminal_time
+
+# 0 during the heat flow; k > 0 for the k-th tightening stage after it (the dynamics enforced,
+# the controls corrected or the grid refined until the integrated path meets the tolerance):
+# s then stays at the flow's last value, and the action is that of the tightened problem.
+uint32 stage
+
+# The dynamics penalty of the action at this snapshot (raised by some stages).
+float64 penalty
+
+# The integrated path's endpoint error after this stage; NaN during the flow.
+float64 endpoint_error

@@ -129,7 +129,8 @@ def encode_flow_snapshot(stamp_ns: int, frame_id: str, snapshot: Snapshot,
         header=_header(stamp_ns, frame_id), s=float(snapshot.s),
         action_value=float(snapshot.action), state_names=list(state_names),
         times=_doubles(snapshot.time), states=_doubles(snapshot.states),
-        terminal_time=float(snapshot.terminal_time)))
+        terminal_time=float(snapshot.terminal_time), stage=int(snapshot.stage),
+        penalty=float(snapshot.penalty), endpoint_error=float(snapshot.endpoint_error)))
 
 
 def encode_control_trajectory(stamp_ns: int, frame_id: str, result: PlanResult) -> bytes:
