@@ -51,7 +51,7 @@ def test_the_example_over_the_service(ros_env_module, planner):
     code, out, err, _ = run_client(ros_env_module, '--example', 'parallel_parking', '--wait', '30')
     assert code == 0, err + planner.output()
     assert out.startswith('NONE: T = 1.407'), out
-    assert 'E = 2' in out and 'endpoint error = 0.01' in out
+    assert 'E = 21.1' in out and 'endpoint error = 0.000' in out
 
 
 def test_a_problem_file_over_the_action_with_progress_and_save(ros_env_module, planner,

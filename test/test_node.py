@@ -228,7 +228,7 @@ def test_the_params_file_holds_every_parameter_at_its_default():
 
 
 def test_docs_name_every_parameter_and_error_code():
-    text = (PARAMS_FILE.parent.parent / 'README.md').read_text()
+    text = (PARAMS_FILE.parent.parent / 'docs' / 'node.md').read_text()
     for name, *_ in PARAMETERS:
         assert f'| `{name}` |' in text, name
     for code in ErrorCode:

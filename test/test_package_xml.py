@@ -128,6 +128,6 @@ def test_a_library_without_its_own_key_is_in_the_setup_py_extras(module, package
 
 
 def test_the_readme_rosdep_line_ignores_the_workspace_sources():
-    lines = [line for line in (ROOT / 'README.md').read_text().splitlines()
-             if 'rosdep install' in line]
+    lines = [line for path in (ROOT / 'README.md', ROOT / 'docs' / 'node.md')
+             for line in path.read_text().splitlines() if 'rosdep install' in line]
     assert lines and all('--ignore-src' in line for line in lines), lines
