@@ -19,8 +19,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.integrate import BDF, Radau
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 from .model import FlowModel
@@ -31,7 +29,14 @@ from .status import PlanStatus
 SnapshotCallback = Callable[[float, float, np.ndarray], None]
 CancelCheck = Callable[[], bool]
 
-INTEGRATORS = {'BDF': BDF, 'Radau': Radau}  # the names of settings.INTEGRATOR_NAMES
+
+
+def integrator(name: str):
+    """scipy's stiff integrator class of ``name`` (settings.INTEGRATOR_NAMES); scipy.integrate
+    is imported here, on the first full flow, since the coarse-to-fine path never needs it."""
+    from scipy.integrate import BDF, Radau
+
+    return {'BDF': BDF, 'Radau': Radau}[name]
 
 
 @dataclass(frozen=True)
@@ -214,7 +219,7 @@ class Discretization:
             R[k] = sub
         return R / self.mass[:, None, None]
 
-    def sparse(self, blocks: np.ndarray, R: np.ndarray | None = None) -> sp.csc_matrix:
+    def sparse(self, blocks: np.ndarray, R: np.ndarray | None = None):
         """The block-tridiagonal matrix ``R H`` as CSC (R block diagonal, per node)."""
         if R is not None:
             blocks = np.stack([
@@ -222,7 +227,9 @@ class Discretization:
             ])
         data = np.concatenate([blocks[a, b].ravel() for a, b in ((0, 0), (0, 1), (1, 0), (1, 1))])
         size = self.N * self.n
-        return sp.csc_matrix((data, self._pattern), shape=(size, size))
+        from scipy.sparse import csc_matrix  # only scipy's flow takes a sparse Jacobian
+
+        return csc_matrix((data, self._pattern), shape=(size, size))
 
     def banded(self, blocks: np.ndarray, shift: np.ndarray) -> np.ndarray:
         """``H + diag(shift)`` restricted to the free entries, in LAPACK banded storage.
@@ -261,7 +268,7 @@ def install_banded_lu(solver, banded: BandedLU) -> bool:
     """Put ``banded`` in place of SuperLU in scipy's BDF (its ``lu``/``solve_lu`` attributes,
     scipy's own hook for sparse Jacobians); False, and scipy's own LU kept, when the solver is
     not BDF or has no such attributes (another scipy version)."""
-    if not isinstance(solver, BDF) or not all(
+    if not isinstance(solver, integrator('BDF')) or not all(
             callable(getattr(solver, name, None)) for name in ('lu', 'solve_lu')):
         return False
     solver.lu, solver.solve_lu = banded.factor, banded.solve
@@ -287,7 +294,7 @@ class BandedLU:
             raise ValueError(f'gbtrf: illegal argument {-info}')
         return lu, piv
 
-    def factor(self, A: sp.spmatrix):
+    def factor(self, A):
         """Factor a sparse matrix whose entries lie within the band."""
         coo = A.tocoo()
         k = self.k
@@ -418,7 +425,7 @@ class _FlowRun:
             return -(g.ravel() * self.inv_mass)
         return -np.matmul(self.disc.row_scaling(X, self.form), g[:, :, None]).ravel()
 
-    def jac(self, _s: float, y: np.ndarray) -> sp.spmatrix:
+    def jac(self, _s: float, y: np.ndarray):
         """The Jacobian of :meth:`fun`: ``-P M^{-1} H`` (P frozen for the preconditioned form)."""
         self.jacobian_evaluations += 1
         self.check()
@@ -435,7 +442,7 @@ class _FlowRun:
         self.last = X
         if s0 >= options.s_max:
             return X, s0, False
-        solver = INTEGRATORS[options.integrator](
+        solver = integrator(options.integrator)(
             self.fun, s0, X.ravel(), options.s_max, rtol=options.rtol, atol=options.atol,
             jac=self.jac,
         )
