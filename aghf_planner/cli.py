@@ -22,7 +22,7 @@ import numpy as np
 from .console import ArgumentParser, UsageError, console_main
 from .errors import ProblemError
 from .planner import plan
-from .problem import EXAMPLES, load_problem
+from .problem import EXAMPLES, Problem, load_problem
 from .result import PlanResult, Snapshot
 from .sweep import sweep_terminal_time
 
@@ -94,11 +94,32 @@ def run(argv: Sequence[str] | None = None) -> int:
     if bool(args.problem) == bool(args.example):
         raise UsageError('give a problem file or --example NAME (one of the two)')
     sweep = _sweep_spec(args.sweep_terminal_time) if args.sweep_terminal_time else None
-    if args.timeout is not None and not (args.timeout > 0 and np.isfinite(args.timeout)):
-        raise UsageError('--timeout: must be a positive number of seconds')
     if args.plot:  # the plot extra: a missing one is one line before the plan, not after
         from . import plotting  # noqa: F401
     problem = load_problem(args.example or args.problem)
+    result, snapshots = _plan_recorded(problem, args)
+    if args.output:
+        out = Path(args.output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        data = result.to_dict()
+        data['problem'] = problem.describe()
+        out.write_text(json.dumps(data, indent=1))
+    if not args.quiet or not result.success:
+        print(summary(result), file=sys.stdout if result.success else sys.stderr)
+    points = (sweep_terminal_time(problem, sweep, result, args.timeout)
+              if sweep is not None else None)
+    if args.plot:
+        _plot(problem, result, snapshots, points, args)
+    elif points is not None:
+        for point in points:
+            print(f'T = {point.terminal_time:.4g}  E = {point.energy:.6g}  endpoint error = '
+                  f'{point.endpoint_error:.3g}  {"ok" if point.success else "failed"}')
+    return 0 if result.success else 1
+
+
+def _plan_recorded(problem: Problem, args: argparse.Namespace
+                   ) -> tuple[PlanResult, list[Snapshot]]:
+    """Plan, keeping the snapshots for --plot and writing them to --mcap."""
     snapshots: list[Snapshot] = []
     recorder = None
     if args.mcap:
@@ -119,32 +140,21 @@ def run(argv: Sequence[str] | None = None) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-    if args.output:
-        out = Path(args.output)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        data = result.to_dict()
-        data['problem'] = problem.describe()
-        out.write_text(json.dumps(data, indent=1))
-    if not args.quiet or not result.success:
-        print(summary(result), file=sys.stdout if result.success else sys.stderr)
-    if args.plot:
-        from .plotting import plot_energy_sweep, write_plots
+    return result, snapshots
 
-        files = write_plots(result, snapshots, args.plot,
-                            problem.obstacles.describe(cells=True) if problem.obstacles else ())
-        if sweep is not None:
-            points = sweep_terminal_time(problem, sweep, result, args.timeout)
-            files.append(plot_energy_sweep(
-                points, result if problem.free_terminal_time else None,
-                Path(args.plot) / 'energy_vs_terminal_time.png'))
-            sweep = None
-        if not args.quiet:
-            print(f'plots: {", ".join(str(f) for f in files)}')
-    if sweep is not None:
-        for point in sweep_terminal_time(problem, sweep, result, args.timeout):
-            print(f'T = {point.terminal_time:.4g}  E = {point.energy:.6g}  endpoint error = '
-                  f'{point.endpoint_error:.3g}  {"ok" if point.success else "failed"}')
-    return 0 if result.success else 1
+
+def _plot(problem: Problem, result: PlanResult, snapshots: list[Snapshot], points,
+          args: argparse.Namespace) -> None:
+    """The figures of --plot (with the energy sweep's when asked)."""
+    from .plotting import plot_energy_sweep, write_plots
+
+    files = write_plots(result, snapshots, args.plot,
+                        problem.obstacles.describe(cells=True) if problem.obstacles else ())
+    if points is not None:
+        files.append(plot_energy_sweep(points, result if problem.free_terminal_time else None,
+                                       Path(args.plot) / 'energy_vs_terminal_time.png'))
+    if not args.quiet:
+        print(f'plots: {", ".join(str(f) for f in files)}')
 
 
 def run_batch(args: argparse.Namespace) -> int:

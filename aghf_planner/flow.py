@@ -329,38 +329,12 @@ def integrate_flow(
     value) are checked at every step of the integrator and of the polish.
     """
     run = _FlowRun(disc, options, snapshot_s, on_snapshot, should_stop, deadline)
-    X, s = X0.astype(float).copy(), 0.0
+    X = X0.astype(float).copy()
     run.history.append((0.0, disc.action(X)))
     if on_snapshot is not None:
         on_snapshot(0.0, run.history[0][1], X.copy())
-    tol, polish_iter, restarts, runaway = options.settle_tol, 0, 0, False
     try:
-        while True:
-            X, s, settled = run.flow(X, s, tol)
-            where = f'at s = {s:.3g}'
-            if not options.polish:
-                status = PlanStatus.CONVERGED if settled else PlanStatus.MAX_S_REACHED
-                message = (f'the flow settled {where}' if settled else
-                           f'reached s_max = {options.s_max:g} before settling')
-                break
-            X, its, converged = newton_polish(disc, X, options, run.check, s)
-            polish_iter += its
-            if converged:
-                status = PlanStatus.CONVERGED
-                message = f'the flow settled {where}; Newton polish: {polish_iter} iterations'
-                break
-            if not settled:
-                status = PlanStatus.MAX_S_REACHED
-                message = (f'reached s_max = {options.s_max:g} and the Newton polish did not '
-                           'converge')
-                break
-            if _running_away(disc, run.last, X):
-                status, runaway = PlanStatus.MAX_S_REACHED, True
-                message = (f'the terminal time runs away {where}: the flow heads to ever '
-                           'longer motions of ever lower energy (no minimum in that direction)')
-                break
-            restarts += 1
-            tol /= 10
+        X, status, message = run.settle_and_polish(X)
     except _Stop as stop:
         status, message, X = stop.status, stop.message, run.last
     except (np.linalg.LinAlgError, RuntimeError, ValueError) as exc:
@@ -382,10 +356,10 @@ def integrate_flow(
         steps=run.steps,
         rhs_evaluations=run.rhs_evaluations,
         jacobian_evaluations=run.jacobian_evaluations,
-        polish_iterations=polish_iter,
+        polish_iterations=run.polish_iterations,
         residual=residual,
-        polish_restarts=restarts,
-        runaway=runaway,
+        polish_restarts=run.polish_restarts,
+        runaway=run.runaway,
         banded_factorisations=run.banded_lu.factorisations,
     )
 
@@ -403,10 +377,43 @@ class _FlowRun:
         self.deadline = deadline
         self.history: list[tuple[float, float]] = []
         self.steps = self.rhs_evaluations = self.jacobian_evaluations = 0
+        self.polish_iterations = self.polish_restarts = 0
+        self.runaway = False
         self.inv_mass = disc.free * np.repeat(1.0 / disc.mass, disc.n)
         self.plain_scaling = disc.row_scaling(np.zeros((disc.N, disc.n)), FlowForm.PLAIN)
         self.last: np.ndarray | None = None
         self.banded_lu = BandedLU(disc.bandwidth)
+
+    def settle_and_polish(self, X: np.ndarray) -> tuple[np.ndarray, PlanStatus, str]:
+        """Flow until settled, polish; on a failed polish flow on with a tighter settle_tol.
+
+        Ends at a converged polish, at ``s_max``, or when a free terminal time runs away.
+        """
+        options, disc = self.options, self.disc
+        s, tol = 0.0, options.settle_tol
+        while True:
+            X, s, settled = self.flow(X, s, tol)
+            where = f'at s = {s:.3g}'
+            if not options.polish:
+                return X, (PlanStatus.CONVERGED if settled else PlanStatus.MAX_S_REACHED), (
+                    f'the flow settled {where}' if settled else
+                    f'reached s_max = {options.s_max:g} before settling')
+            X, its, converged = newton_polish(disc, X, options, self.check, s)
+            self.polish_iterations += its
+            if converged:
+                return X, PlanStatus.CONVERGED, (
+                    f'the flow settled {where}; Newton polish: {self.polish_iterations} '
+                    'iterations')
+            if not settled:
+                return X, PlanStatus.MAX_S_REACHED, (
+                    f'reached s_max = {options.s_max:g} and the Newton polish did not converge')
+            if _running_away(disc, self.last, X):
+                self.runaway = True
+                return X, PlanStatus.MAX_S_REACHED, (
+                    f'the terminal time runs away {where}: the flow heads to ever longer '
+                    'motions of ever lower energy (no minimum in that direction)')
+            self.polish_restarts += 1
+            tol /= 10
 
     def check(self) -> None:
         """Raise :class:`_Stop` when the caller cancelled or the time limit ran out."""
@@ -496,6 +503,15 @@ def _settled(dy: np.ndarray, ds: float, tol: float) -> bool:
     return ds > 0 and float(np.max(np.abs(dy))) / ds < tol
 
 
+def _decrease_ratio(A: float, A_new: float, predicted: float) -> float:
+    """Actual over predicted decrease of the action (the trust region's measure of a step)."""
+    if not np.isfinite(A_new):
+        return -1.0
+    if -predicted < 1e-12 * (1.0 + abs(A)):  # round-off level
+        return 1.0 if A_new <= A + 1e-10 * (1.0 + abs(A)) else -1.0
+    return (A_new - A) / predicted
+
+
 def newton_polish(
     disc: Discretization,
     X: np.ndarray,
@@ -536,13 +552,7 @@ def newton_polish(
             continue
         X_new = X + step.reshape(X.shape)
         A_new = disc.action(X_new)
-        predicted = g @ step + 0.5 * disc.quadratic(blocks, step)
-        if not np.isfinite(A_new):
-            rho = -1.0
-        elif -predicted < 1e-12 * (1.0 + abs(A)):
-            rho = 1.0 if A_new <= A + 1e-10 * (1.0 + abs(A)) else -1.0  # round-off level
-        else:
-            rho = (A_new - A) / predicted
+        rho = _decrease_ratio(A, A_new, g @ step + 0.5 * disc.quadratic(blocks, step))
         fresh = rho > 0.1
         if fresh:
             X, A = X_new, A_new

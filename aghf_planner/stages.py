@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,9 +23,6 @@ from .extraction import Extraction, PathDiverged, extract, integrate_path, slip_
 from .flow import Discretization
 from .settings import SolverSettings
 
-SLIP_SHARE = 0.2
-"""A stage enforces the dynamics while their slip accounts for this share of the endpoint error
-or more, else it refines the grid."""
 STALL = 0.25
 """Multiplier updates that shrink the defect by less than this factor raise the penalty."""
 GRID_MARGIN = 0.3
@@ -69,14 +66,9 @@ def endpoint_error(ex: Extraction, goal: np.ndarray, held: np.ndarray) -> float:
     return float(np.max(np.abs(ex.states[-1] - goal)[held], initial=0.0))
 
 
-def slip(disc: Discretization, X: np.ndarray) -> tuple[float, float]:
-    """The dynamics defect: its largest value and its integral over t (a bound on the drift
-    it causes, in the units of the state)."""
-    d = np.abs(disc.defect(X))
-    if d.size == 0:
-        return 0.0, 0.0
-    per_interval = np.max(d, axis=1)
-    return float(np.max(per_interval)), float(np.sum(disc.dt * per_interval))
+def largest_defect(disc: Discretization, X: np.ndarray) -> float:
+    """The largest dynamics defect (the penalised components of w) on the curve."""
+    return float(np.max(np.abs(disc.defect(X)), initial=0.0))
 
 
 def refine_grid(disc: Discretization, X: np.ndarray, N: int,
@@ -92,6 +84,56 @@ def refine_grid(disc: Discretization, X: np.ndarray, N: int,
     for i in range(disc.n):
         new.shift[:, i] = np.interp(mid_new, mid_old, disc.shift[:, i])
     return new, X_new
+
+
+@dataclass
+class _Tightening:
+    """The state of :func:`tighten`: its arguments and the stages so far."""
+
+    goal: np.ndarray
+    held: np.ndarray
+    settings: SolverSettings
+    fixed_mask: Callable[[int], np.ndarray]
+    max_penalty: float
+    resolve: Callable[[Discretization, np.ndarray], tuple[np.ndarray, int, bool]]
+    on_stage: Callable[[Stage, Discretization, np.ndarray], None] | None
+    bounds: np.ndarray | None
+    stages: list[Stage] = field(default_factory=list)
+    last_defect: float = np.inf
+
+    def record(self, kind: str, disc: Discretization, X: np.ndarray, err: float,
+               defect: float, its: int, t0: float) -> None:
+        self.stages.append(Stage(kind, _penalty(disc), disc.N, err, defect, its,
+                                 time.monotonic() - t0))
+        if self.on_stage is not None:
+            self.on_stage(self.stages[-1], disc, X)
+
+    def done(self, disc, X, ex, err, met: bool, **why) -> Tightened:
+        return Tightened(disc, X, ex, err, tuple(self.stages), met, **why)
+
+    def next_stage(self, disc: Discretization, X: np.ndarray, ex: Extraction, err: float,
+                   defect: float) -> tuple[str, Discretization, np.ndarray] | Tightened:
+        """The next stage's kind and problem, or the outcome when no stage is left to try."""
+        settings, t0 = self.settings, time.monotonic()
+        if _enforce_next(disc, X, ex, self.goal, self.held, defect, settings.substeps):
+            new = disc.copy()
+            kind = _enforce(new, X, settings, defect, self.last_defect, self.max_penalty)
+            if kind is None:
+                return self.done(disc, X, ex, err, False,
+                                 why_stopped=f'the penalty limit ({self.max_penalty:g})')
+            self.last_defect = defect
+            return kind, new, X
+        corrected = correct_controls(disc.model.dynamics, ex, self.goal, self.held,
+                                     settings.tolerance, settings.substeps, self.bounds)
+        if corrected is not None:
+            err = endpoint_error(corrected, self.goal, self.held)
+            self.record('shooting', disc, X, err, defect, 0, t0)
+            return self.done(disc, X, corrected, err, True)
+        N = _finer(disc.N, err, settings)
+        if N is None:
+            return self.done(disc, X, ex, err, False, why_stopped=(
+                f'the grid-point limit ({settings.max_grid_points})'))
+        return ('grid', *refine_grid(disc, X, N, self.fixed_mask))
 
 
 def tighten(
@@ -114,56 +156,32 @@ def tighten(
     the tightened problem from the last one: ``(curve, iterations, converged)``. ``on_stage`` sees
     every stage's result. ``bounds`` (m x 2) clip the extracted controls.
     """
-    stages: list[Stage] = []
-    kind, its, last_defect = 'flow', 0, np.inf
-    t0 = time.monotonic()
+    run = _Tightening(goal, held, settings, fixed_mask, max_penalty, resolve, on_stage, bounds)
+    kind, its, t0 = 'flow', 0, time.monotonic()
     while True:
         try:
             ex = extract(disc, X, settings.substeps, bounds)
         except PathDiverged as exc:
-            return Tightened(disc, X, None, np.inf, tuple(stages), False, exc.time)
-        err = endpoint_error(ex, goal, held)
-        defect, drift = slip(disc, X)
-        stages.append(Stage(kind, _penalty(disc), disc.N, err, defect, its,
-                            time.monotonic() - t0))
-        if on_stage is not None:
-            on_stage(stages[-1], disc, X)
+            return run.done(disc, X, None, np.inf, False, diverged_at=exc.time)
+        err, defect = endpoint_error(ex, goal, held), largest_defect(disc, X)
+        run.record(kind, disc, X, err, defect, its, t0)
         if not np.isfinite(err) or not np.isfinite(ex.energy):
-            return Tightened(disc, X, ex, err, tuple(stages), False, float(ex.time[-1]))
+            return run.done(disc, X, ex, err, False, diverged_at=float(ex.time[-1]))
         if err <= settings.tolerance:
-            return Tightened(disc, X, ex, err, tuple(stages), True)
-        why = _next_stage_refused(len(stages), settings)
-        if why:
-            return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=why)
+            return run.done(disc, X, ex, err, True)
+        if len(run.stages) > settings.max_stages:
+            return run.done(disc, X, ex, err, False,
+                            why_stopped=f'the stage limit ({settings.max_stages})')
         check()
         t0 = time.monotonic()
-        if _enforce_next(disc, X, ex, goal, held, defect, settings.substeps):
-            new_disc, new_X = disc.copy(), X
-            kind = _enforce(new_disc, X, settings, defect, last_defect, max_penalty)
-            if kind is None:
-                return Tightened(disc, X, ex, err, tuple(stages), False,
-                                 why_stopped=f'the penalty limit ({max_penalty:g})')
-            last_defect = defect
-        else:
-            corrected = correct_controls(disc.model.dynamics, ex, goal, held,
-                                         settings.tolerance, settings.substeps, bounds)
-            if corrected is not None:
-                err = endpoint_error(corrected, goal, held)
-                stages.append(Stage('shooting', _penalty(disc), disc.N, err, defect, 0,
-                                    time.monotonic() - t0))
-                if on_stage is not None:
-                    on_stage(stages[-1], disc, X)
-                return Tightened(disc, X, corrected, err, tuple(stages), True)
-            N = _finer(disc.N, err, settings)
-            if N is None:
-                return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=(
-                    f'the grid-point limit ({settings.max_grid_points})'))
-            new_disc, new_X = refine_grid(disc, X, N, fixed_mask)
-            kind = 'grid'
+        step = run.next_stage(disc, X, ex, err, defect)
+        if isinstance(step, Tightened):
+            return step
+        kind, new_disc, new_X = step
         new_X, its, converged = resolve(new_disc, new_X)
         if not converged:
-            return Tightened(disc, X, ex, err, tuple(stages), False, why_stopped=(
-                f'a {kind} stage that did not settle'))
+            return run.done(disc, X, ex, err, False,
+                            why_stopped=f'a {kind} stage that did not settle')
         disc, X = new_disc, new_X
 
 
@@ -219,13 +237,7 @@ def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarra
     for _ in range(SHOOTING_ITERATIONS):
         if miss <= 0.5 * tolerance:
             break
-        scale = SHOOTING_STEP * max(1.0, float(np.max(np.abs(controls))))
-        S = np.empty((int(held.sum()), m * k))
-        for j in range(m):
-            for i in range(k):
-                trial = controls.copy()
-                trial[:, j] += scale * basis[:, i]
-                S[:, j * k + i] = (run(trial)[-1] - states[-1])[held] / scale
+        S = _sensitivity(run, controls, states[-1], basis, held)
         alpha = np.linalg.lstsq(S, -(states[-1] - goal)[held], rcond=None)[0].reshape(m, k)
         step = basis @ alpha.T
         for _ in range(SHOOTING_HALVINGS):
@@ -252,12 +264,22 @@ def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarra
     return Extraction(time, controls, states, ex.terminal_time, energy)
 
 
+def _sensitivity(run: Callable[[np.ndarray], np.ndarray], controls: np.ndarray,
+                 end: np.ndarray, basis: np.ndarray, held: np.ndarray) -> np.ndarray:
+    """d end[held] / d alpha for controls + basis @ alpha.T, by forward differences."""
+    m, k = controls.shape[1], basis.shape[1]
+    scale = SHOOTING_STEP * max(1.0, float(np.max(np.abs(controls))))
+    S = np.empty((int(held.sum()), m * k))
+    for j in range(m):
+        for i in range(k):
+            trial = controls.copy()
+            trial[:, j] += scale * basis[:, i]
+            S[:, j * k + i] = (run(trial)[-1] - end)[held] / scale
+    return S
+
+
 def _penalty(disc: Discretization) -> float:
     return float(disc.d[0]) if disc.model.n_penalised else 1.0
-
-
-def _next_stage_refused(done: int, settings: SolverSettings) -> str:
-    return f'the stage limit ({settings.max_stages})' if done > settings.max_stages else ''
 
 
 def _enforce(disc: Discretization, X: np.ndarray, settings: SolverSettings, defect: float,

@@ -5,8 +5,9 @@
 Measures: the parallel-parking free-terminal-time plan (whole plan: flow + polish + extraction +
 integrated path, derivation cached) against CasADi + IPOPT direct collocation (degree 3, 100
 intervals, free T; build + solve, and built once then re-solved) on the same problem; the cold
-first plan of a system (derivation included); both flow forms; time against grid points and
-against state dimension.
+first plan of a new process and the whole CLI process, with the model cache warm and off
+(bench/bench_cold.py); both flow forms, the flow alone (no coarse grid) and the paper's runaway
+guess T_g = 10; time against grid points and against state dimension.
 """
 
 from __future__ import annotations
@@ -14,9 +15,9 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,6 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 import aghf_planner as ap  # noqa: E402
 from aghf_planner.model import flow_model  # noqa: E402
+from bench.bench_cold import cold  # noqa: E402
 
 
 def double_integrators(k: int) -> dict:
@@ -53,18 +55,6 @@ def median_time(fn, repeats: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
-def cold_start_seconds() -> float:
-    """The first plan of a system in a fresh interpreter (imports excluded, derivation in)."""
-    code = (
-        'import time, aghf_planner as ap\n'
-        'p = ap.load_problem("parallel_parking")\n'
-        't0 = time.perf_counter(); r = ap.plan(p); print(time.perf_counter() - t0, r.success)\n'
-    )
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         cwd=ROOT, check=True).stdout.split()
-    return float(out[0])
-
-
 def parking(repeats: int) -> dict:
     problem = ap.load_problem('parallel_parking')
     flow_model.cache_clear()
@@ -72,18 +62,19 @@ def parking(repeats: int) -> dict:
     ap.plan(problem)
     cold_in_process = time.perf_counter() - t0
     rows = {}
-    for form in ('plain', 'preconditioned'):
-        reps = repeats if form == 'plain' else max(3, repeats // 5)
-        p = problem.with_solver(form=form)
+    variants = {'plain': {}, 'preconditioned': {'form': 'preconditioned'},
+                'plain, the flow alone (no coarse grid)': {'coarse_grid_points': 0},
+                "plain, from the paper's T_g = 10 (runs away, restarted)": {}}
+    for name, change in variants.items():
+        reps = repeats if name == 'plain' else max(3, repeats // 5)
+        p = problem.with_solver(**change)
+        if 'T_g = 10' in name:
+            p = replace(p, terminal_time=10.0)
         t, r = median_time(lambda p=p: ap.plan(p), reps)
-        rows[form] = {'median_s': t, 'T': r.terminal_time, 'E': r.energy,
+        rows[name] = {'median_s': t, 'T': r.terminal_time, 'E': r.energy,
                       'endpoint_error': r.endpoint_error, 'status': r.status.name,
-                      'steps': r.stats['steps'], 'polish': r.stats['polish_iterations']}
-    p = problem.with_solver(polish=False, settle_tol=1e-3)
-    t, r = median_time(lambda: ap.plan(p), max(3, repeats // 5))
-    rows['plain, no polish'] = {'median_s': t, 'T': r.terminal_time, 'E': r.energy,
-                                'endpoint_error': r.endpoint_error, 'status': r.status.name,
-                                'steps': r.stats['steps'], 'polish': 0}
+                      'steps': r.stats['steps'], 'polish': r.stats['polish_iterations'],
+                      'stages': ', '.join(st['kind'] for st in r.stats['stages'][1:])}
     return {'cold_in_process_s': cold_in_process, 'forms': rows}
 
 
@@ -143,7 +134,7 @@ def main() -> None:
     ap_.add_argument('--json', type=Path, help='also write the numbers as JSON')
     args = ap_.parse_args()
     reps = 3 if args.quick else args.repeats
-    results = {'parking': parking(reps), 'cold_start_s': cold_start_seconds(),
+    results = {'parking': parking(reps), 'cold': cold(3 if args.quick else 7),
                'collocation': collocation(3 if args.quick else 5)}
     results['grid'] = grid_scaling([50, 100, 200, 400, 800], max(3, reps // 4))
     results['dimension'] = dimension_scaling([2, 4, 6, 8, 10, 12], max(3, reps // 4))
@@ -155,7 +146,8 @@ def main() -> None:
     for name, row in results['parking']['forms'].items():
         print(f"| AGHF, {name} | {row['median_s'] * 1e3:.1f} ms | {row['T']:.4f} | "
               f"{row['E']:.4f} | {row['endpoint_error']:.2e} | {row['status']}, "
-              f"{row['steps']} BDF steps, {row['polish']} Newton |")
+              f"{row['steps']} flow steps, {row['polish']} Newton, stages: "
+              f"{row['stages'] or '-'} |")
     if col and 'median_s' in col:
         print(f"| CasADi + IPOPT collocation (build + solve) | {col['median_s'] * 1e3:.1f} ms | "
               f"{col['T']:.4f} | {col['E']:.4f} | {col['endpoint_error']:.1e} | "
@@ -170,9 +162,15 @@ def main() -> None:
               f"{res['median_s'] / plain['median_s']:.1f}x (re-solve)")
     elif col:
         print(f"\ncollocation baseline not run: {col['error']}")
-    print(f"cold start (first plan, derivation included): "
-          f"{results['cold_start_s'] * 1e3:.0f} ms in a fresh process, "
-          f"{results['parking']['cold_in_process_s'] * 1e3:.0f} ms in process\n")
+    print('\n## Cold start (new processes; CPU medians)\n')
+    print('| | first plan of a process | `aghf-plan --example parallel_parking -o plan.json` |')
+    print('|---|---|---|')
+    for mode, row in results['cold'].items():
+        print(f"| model cache {mode.replace(' cache', '')} | "
+              f"{row['first_plan_cpu_s'] * 1e3:.0f} ms (model: {row['model_source']}) | "
+              f"{row['cli_process_cpu_s'] * 1e3:.0f} ms CPU, "
+              f"{row['cli_process_wall_s'] * 1e3:.0f} ms wall |")
+    print()
     print('## Time against grid points N\n')
     print('| N | median time | ms per 100 points | T | E |')
     print('|---|---|---|---|---|')

@@ -11,7 +11,7 @@ bash "$ROOT/scripts/setup.sh"
 source "$ROOT/scripts/env.sh"
 cd "$ROOT"
 
-# Lint is advisory for now: ruff's findings are printed but do not fail the run.
+# Lint (ruff.toml: ament's style, complexity) fails the run, before any test.
 # (Folders that git does not have yet, being empty, are left out.)
 lint=()
 for d in aghf_planner msg_adapters test bench; do
@@ -19,7 +19,8 @@ for d in aghf_planner msg_adapters test bench; do
 done
 echo "[test] ruff check ${lint[*]}"
 if ! ruff check "${lint[@]}"; then
-  echo '[test] ruff reported findings (advisory: not failing the run)'
+  echo '[test] FAILED: ruff reported findings' >&2
+  exit 1
 fi
 
 # testpaths applies only when no path is given, so extra arguments pass through unchanged.
