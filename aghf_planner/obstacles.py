@@ -38,7 +38,7 @@ DISC_BUFFER = 0.02
 GRID_BUFFER = 0.5
 """... and this many cells beyond a grid's inflation (the signed distance field is only as
 accurate as about half a cell)."""
-BOUND_BUFFER = 0.01
+BOUND_BUFFER = 0.002
 """The control penalty's target lies this fraction of the bound's width inside the bound."""
 _CENTRE_EPS = 1e-9  # |p - c| regularised as sqrt(|p - c|^2 + eps^2): smooth at the centre
 

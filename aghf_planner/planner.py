@@ -273,12 +273,14 @@ class _Run:
                                 disc.terms)
         X = _resampled(X0, disc.grid, grid)
         history = [(0.0, coarse.action(X))]
-        self.snapshot_on(disc, 0.0, history[0][1], X)
+        # Held until the attempt settles: a failed one hands over to the full flow, whose own
+        # s starts again at 0, and the recording must show one flow.
+        pending = [(0.0, history[0][1], X)] if self.on_snapshot is not None else None
 
         def on_step(s: float, X: np.ndarray) -> None:
             history.append((s, coarse.action(X)))
-            if len(history) % SNAPSHOT_EVERY == 0:
-                self.snapshot_on(disc, s, history[-1][1], X)
+            if pending is not None and len(history) % SNAPSHOT_EVERY == 0:
+                pending.append((s, history[-1][1], X))
 
         try:
             X, its, converged = newton_polish(coarse, X, settings, self.check, PTC_FIRST_STEP,
@@ -288,12 +290,14 @@ class _Run:
             _, X = refine_grid(coarse, X, disc.N, lambda n: fixed_mask(problem, model, n))
             X, its_fine, converged = newton_polish(disc, X, settings, self.check, 1e6)
         except _Stopped as stop:
+            self.snapshots_on(disc, pending)
             flow = _flow_result(stop.status, stop.message.replace('while tightening the plan',
                                                                   'during the flow'),
                                 X, history, 0, 0, np.nan)
             return _Attempt(flow, disc)
         if not converged:
             return None
+        self.snapshots_on(disc, pending)
         s, action = history[-1][0], disc.action(X)
         history.append((s, action))
         self.snapshot(disc, s, action, X)
@@ -305,9 +309,9 @@ class _Run:
             X, history, its, its_fine, float(np.max(np.abs(g))))
         return _Attempt(flow, disc)
 
-    def snapshot_on(self, disc: Discretization, s: float, action: float, X: np.ndarray) -> None:
-        """A snapshot of a coarse curve, interpolated onto the full grid for display."""
-        if self.on_snapshot is not None:
+    def snapshots_on(self, disc: Discretization, pending: list | None) -> None:
+        """Snapshots of coarse curves, interpolated onto the full grid for display."""
+        for s, action, X in pending or ():
             grid = np.linspace(disc.grid[0], disc.grid[-1], len(X))
             self.snapshot(disc, s, action, _resampled(X, grid, disc.grid))
 

@@ -130,3 +130,17 @@ def test_a_failed_sweep_point_is_marked_and_the_walk_goes_on():
     problem = ap.load_problem('parallel_parking')
     points = sweep_terminal_time(problem, [1.0, 1.4, 1.8], ap.plan(problem))
     assert [p.success for p in points] == [False, True, True]  # T = 1 is infeasible
+
+
+@pytest.mark.parametrize('guess', [2.0, 6.0])
+def test_the_snapshots_show_one_flow_whichever_path_settles(guess):
+    # From T_g = 6 the coarse attempt does not settle and scipy's flow takes over: the
+    # snapshots the coarse attempt made are dropped, so s never goes back.
+    snaps = []
+    r = ap.plan({**ap.EXAMPLES['parallel_parking'], 'terminal_time': guess},
+                on_snapshot=snaps.append)
+    assert r.success, r.message
+    flow = [snap for snap in snaps if snap.stage == 0]
+    assert flow[0].s == 0.0 and [snap.s for snap in flow] == sorted(snap.s for snap in flow)
+    assert [snap.s for snap in flow].count(0.0) == 1
+    assert [snap.stage for snap in snaps[len(flow):]] == list(range(1, len(snaps) - len(flow) + 1))
