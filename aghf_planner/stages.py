@@ -100,6 +100,21 @@ class _Tightening:
     bounds: np.ndarray | None
     stages: list[Stage] = field(default_factory=list)
     last_defect: float = np.inf
+    substeps: int = 1
+
+    def accurate(self, disc: Discretization, ex: Extraction) -> bool:
+        """Whether the integrated path's RK4 is converged: its end moves by less than a quarter
+        of the tolerance with twice the substeps. If not, the substeps double (the next
+        extraction uses them) and False."""
+        finer = integrate_path(disc.model.dynamics, ex.states[0], ex.time, ex.controls,
+                               2 * self.substeps)
+        moved = float(np.max(np.abs(finer[-1] - ex.states[-1]), initial=0.0))
+        if moved <= 0.25 * self.settings.tolerance:
+            return True
+        if self.substeps >= MAX_SUBSTEPS:
+            return True  # the finest the path gets; its error is then within the next check's
+        self.substeps *= 2
+        return False
 
     def record(self, kind: str, disc: Discretization, X: np.ndarray, err: float,
                defect: float, its: int, t0: float) -> None:
@@ -115,7 +130,7 @@ class _Tightening:
                    defect: float) -> tuple[str, Discretization, np.ndarray] | Tightened:
         """The next stage's kind and problem, or the outcome when no stage is left to try."""
         settings, t0 = self.settings, time.monotonic()
-        if _enforce_next(disc, X, ex, self.goal, self.held, defect, settings.substeps):
+        if _enforce_next(disc, X, ex, self.goal, self.held, defect, self.substeps):
             new = disc.copy()
             kind = _enforce(new, X, settings, defect, self.last_defect, self.max_penalty)
             if kind is None:
@@ -124,7 +139,7 @@ class _Tightening:
             self.last_defect = defect
             return kind, new, X
         corrected = correct_controls(disc.model.dynamics, ex, self.goal, self.held,
-                                     settings.tolerance, settings.substeps, self.bounds)
+                                     settings.tolerance, self.substeps, self.bounds)
         if corrected is not None:
             err = endpoint_error(corrected, self.goal, self.held)
             self.record('shooting', disc, X, err, defect, 0, t0)
@@ -156,11 +171,12 @@ def tighten(
     the tightened problem from the last one: ``(curve, iterations, converged)``. ``on_stage`` sees
     every stage's result. ``bounds`` (m x 2) clip the extracted controls.
     """
-    run = _Tightening(goal, held, settings, fixed_mask, max_penalty, resolve, on_stage, bounds)
+    run = _Tightening(goal, held, settings, fixed_mask, max_penalty, resolve, on_stage, bounds,
+                      substeps=settings.substeps)
     kind, its, t0 = 'flow', 0, time.monotonic()
     while True:
         try:
-            ex = extract(disc, X, settings.substeps, bounds)
+            ex = extract(disc, X, run.substeps, bounds)
         except PathDiverged as exc:
             return run.done(disc, X, None, np.inf, False, diverged_at=exc.time)
         err, defect = endpoint_error(ex, goal, held), largest_defect(disc, X)
@@ -168,7 +184,10 @@ def tighten(
         if not np.isfinite(err) or not np.isfinite(ex.energy):
             return run.done(disc, X, ex, err, False, diverged_at=float(ex.time[-1]))
         if err <= settings.tolerance:
-            return run.done(disc, X, ex, err, True)
+            if run.accurate(disc, ex):
+                return run.done(disc, X, ex, err, True)
+            kind, its, t0 = 'substeps', 0, time.monotonic()
+            continue
         if len(run.stages) > settings.max_stages:
             return run.done(disc, X, ex, err, False,
                             why_stopped=f'the stage limit ({settings.max_stages})')
@@ -176,6 +195,9 @@ def tighten(
         t0 = time.monotonic()
         step = run.next_stage(disc, X, ex, err, defect)
         if isinstance(step, Tightened):
+            if step.met and not run.accurate(disc, step.extraction):
+                kind, its, t0 = 'substeps', 0, time.monotonic()
+                continue
             return step
         kind, new_disc, new_X = step
         new_X, its, converged = resolve(new_disc, new_X)
@@ -204,6 +226,9 @@ def _enforce_next(disc: Discretization, X: np.ndarray, ex: Extraction, goal: np.
     return not by_slip < by_grid
 
 
+MAX_SUBSTEPS = 16
+"""The integrated path's RK4 takes up to this many substeps per interval, doubled while its end
+moves by more than a quarter of the tolerance (the path must be the true dynamics' to that)."""
 SHOOTING_ITERATIONS = 4
 SHOOTING_HALVINGS = 6
 SHOOTING_STEP = 1e-6
