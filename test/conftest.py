@@ -15,6 +15,30 @@ def ros_domain_id(pid=None):
     return 1 + (os.getpid() if pid is None else pid) % 100
 
 
+# Either could widen discovery beyond this machine's loopback.
+WIDENING = ('ROS_STATIC_PEERS', 'ROS_LOCALHOST_ONLY')
+
+
+def isolation() -> dict[str, str]:
+    """The variables that keep DDS discovery on loopback and on this run's own domain."""
+    return {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(ros_domain_id())}
+
+
+def isolated_env() -> dict[str, str]:
+    """A copy of os.environ with the ROS 2 isolation, for a subprocess (bench's own nodes)."""
+    env = {name: value for name, value in os.environ.items() if name not in WIDENING}
+    return {**env, **isolation()}
+
+
+def _isolate(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    """The ROS 2 isolation set in os.environ (undone with ``monkeypatch``); a copy of it."""
+    for name, value in isolation().items():
+        monkeypatch.setenv(name, value)
+    for name in WIDENING:
+        monkeypatch.delenv(name, raising=False)
+    return dict(os.environ)
+
+
 @pytest.fixture
 def ros_env(monkeypatch):
     """Set the ROS 2 isolation variables in os.environ for one test.
@@ -22,23 +46,14 @@ def ros_env(monkeypatch):
     Returns a copy of the resulting environment, to pass to subprocesses. The variables are
     restored after the test.
     """
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain_id()))
-    # Either could widen discovery beyond this machine's loopback.
-    monkeypatch.delenv('ROS_STATIC_PEERS', raising=False)
-    monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
-    return dict(os.environ)
+    return _isolate(monkeypatch)
 
 
 @pytest.fixture(scope='module')
 def ros_env_module():
     """``ros_env`` for a whole module: one planner node process can then serve all its tests."""
     with pytest.MonkeyPatch.context() as monkeypatch:
-        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-        monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain_id()))
-        monkeypatch.delenv('ROS_STATIC_PEERS', raising=False)
-        monkeypatch.delenv('ROS_LOCALHOST_ONLY', raising=False)
-        yield dict(os.environ)
+        yield _isolate(monkeypatch)
 
 
 @pytest.fixture(autouse=True, scope='session')

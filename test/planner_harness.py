@@ -4,11 +4,17 @@ The node runs as ``python -m aghf_planner.node`` in a process of its own, in the
 the ``ros_env_module`` fixture (loopback discovery, this run's own ROS_DOMAIN_ID).
 """
 import ctypes
+import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+import pytest
+import rclpy
 
 import msg_adapters
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
@@ -38,6 +44,51 @@ def parking_request(kind=PlanMotionService.Request, **solver):
     return msg_adapters.request_from_mapping(parking_mapping(**solver), kind)
 
 
+# --- the node's resources (Linux /proc) ---------------------------------------------------------
+def proc_stats(pid: int) -> dict[str, int]:
+    """``{'rss_kb', 'threads', 'fds'}`` of a live process (Linux /proc)."""
+    out = {}
+    with open(f'/proc/{pid}/status') as status:
+        for line in status:
+            key, _, value = line.partition(':')
+            if key == 'VmRSS':
+                out['rss_kb'] = int(value.split()[0])
+            elif key == 'Threads':
+                out['threads'] = int(value)
+    out['fds'] = len(os.listdir(f'/proc/{pid}/fd'))
+    return out
+
+
+def proc_alive(pid: int) -> bool:
+    return os.path.exists(f'/proc/{pid}/status')
+
+
+def child_pids(pid: int) -> list[int]:
+    """The pids whose parent is ``pid`` (the node's solver process)."""
+    found = []
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/stat') as stat:
+                fields = stat.read().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(entry))
+    return sorted(found)
+
+
+def node_stats(pid: int) -> dict[str, Any]:
+    """The node's stats and its solver process's resident memory."""
+    stats = proc_stats(pid)
+    children = child_pids(pid)
+    stats['solver_pids'] = children
+    stats['solver_rss_kb'] = sum(proc_stats(c)['rss_kb'] for c in children if proc_alive(c))
+    return stats
+
+
+# --- the node process and its client -------------------------------------------------------------
 def _die_with_parent():
     """In the child: SIGTERM when the test process dies, so a killed run leaves no node behind."""
     if sys.platform.startswith('linux'):
@@ -120,3 +171,41 @@ class PlannerClient(ros_client.PlannerClient):
         """The goal handle (accepted or not) of an action goal."""
         return self.result(self.action.send_goal_async(goal, feedback_callback=feedback),
                            timeout)
+
+
+def planner_fixtures(name: str, params_file: Path | None = None, *,
+                     start: Callable[[dict, Path], Any] | None = None, record: bool = False,
+                     **parameters):
+    """The module-scoped fixtures ``planner`` and ``client`` of a test module, as a pair.
+
+    ``planner`` is a node process with the ROS ``parameters`` (and ``params_file``) on this run's
+    DDS domain, logging into a folder of its own (``record``: recording there too), stopped after
+    the module; ``start(env, folder)`` starts something else instead (it must have ``alive()``,
+    ``output()`` and ``stop()``). ``client`` is a :class:`PlannerClient` named for the module
+    that has discovered it, inside one rclpy.init()/shutdown() pair.
+    """
+
+    @pytest.fixture(scope='module')
+    def planner(ros_env_module, tmp_path_factory):
+        folder = tmp_path_factory.mktemp(f'{name}_planner')
+        if start is not None:
+            process = start(ros_env_module, folder)
+        else:
+            recording = {'recording_dir': str(folder)} if record else {}
+            process = PlannerProcess(ros_env_module, folder / 'node.log', params_file,
+                                     **recording, **parameters)
+        yield process
+        process.stop()
+
+    @pytest.fixture(scope='module')
+    def client(planner):
+        rclpy.init()
+        try:
+            client = PlannerClient(f'aghf_{name}_client')
+            client.wait_for_planner(planner)
+            yield client
+            client.destroy()
+        finally:
+            rclpy.shutdown()
+
+    return planner, client

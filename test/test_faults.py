@@ -14,16 +14,17 @@ import sys
 import time
 
 import pytest
-import rclpy
 import yaml
 from action_msgs.msg import GoalStatus
 from planner_harness import (
     LONG_SOLVER,
     ROOT,
-    PlannerClient,
     PlannerProcess,
+    child_pids,
+    node_stats,
     parking_mapping,
     parking_request,
+    planner_fixtures,
 )
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -33,9 +34,6 @@ from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner import PlanStatus, load_problem
 from aghf_planner.solver_process import KILL_GRACE, SolverProcess
 from msg_adapters import ErrorCode
-
-sys.path.insert(0, str(ROOT / 'bench'))
-from soak import child_pids, node_stats  # noqa: E402
 
 PARAMETERS = {'default_grid_points': 30, 'feedback_period': 0.02, 'busy_policy': 'reject'}
 # A plan that runs for a while (about 5 s on an idle machine, far longer than the waits below).
@@ -59,24 +57,17 @@ class Planner:
     def pid(self):
         return self.process.process.pid
 
+    def alive(self) -> bool:
+        return self.process.alive()
 
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    planner = Planner(ros_env_module, tmp_path_factory.mktemp('faults_planner'))
-    yield planner
-    planner.process.stop()
+    def output(self) -> str:
+        return self.process.output()
+
+    def stop(self) -> int:
+        return self.process.stop()
 
 
-@pytest.fixture(scope='module')
-def client(planner):
-    rclpy.init()
-    try:
-        client = PlannerClient('aghf_faults_client')
-        client.wait_for_planner(planner.process)
-        yield client
-        client.destroy()
-    finally:
-        rclpy.shutdown()
+planner, client = planner_fixtures('faults', start=Planner)
 
 
 def _plans(client, **solver):
@@ -283,9 +274,9 @@ def _cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def _no_busy_solver(planner, old):
+def _no_busy_solver_and_the_next_plan_works(client, planner, old, baseline):
     """One solver process, idle: the old one (which stopped by itself) or a fresh one (the old
-    one killed)."""
+    one killed); the node's threads back to the baseline, and a plan that works."""
     pid = _solver_pid(planner)
     if pid == old:
         used = _cpu_seconds(pid)
@@ -293,6 +284,8 @@ def _no_busy_solver(planner, old):
         assert _cpu_seconds(pid) - used < 0.2, 'the solver process still computes'
     else:
         assert not os.path.exists(f'/proc/{old}'), 'the overrunning solver process still runs'
+    assert _back_to(planner, baseline)['threads'] == baseline['threads']
+    _plans(client)
 
 
 def test_a_timeout_in_a_step_the_core_cannot_interrupt_is_answered_and_its_worker_killed(
@@ -306,9 +299,7 @@ def test_a_timeout_in_a_step_the_core_cannot_interrupt_is_answered_and_its_worke
     assert answer.error_code == ErrorCode.TIMEOUT, answer.error_msg
     assert 'time limit' in answer.error_msg and 'timeout' in answer.error_msg
     assert waited < request.timeout + KILL_GRACE + 5, f'answered after {waited:.1f} s'
-    _no_busy_solver(planner, solver)
-    assert _back_to(planner, baseline)['threads'] == baseline['threads']
-    _plans(client)
+    _no_busy_solver_and_the_next_plan_works(client, planner, solver, baseline)
 
 
 def test_a_cancel_in_a_step_the_core_cannot_interrupt_is_answered_and_its_worker_killed(
@@ -324,9 +315,7 @@ def test_a_cancel_in_a_step_the_core_cannot_interrupt_is_answered_and_its_worker
     assert time.monotonic() - t0 < KILL_GRACE + 5
     assert outcome.status == GoalStatus.STATUS_CANCELED
     assert outcome.result.error_code == ErrorCode.CANCELLED, outcome.result.error_msg
-    _no_busy_solver(planner, solver)
-    assert _back_to(planner, baseline)['threads'] == baseline['threads']
-    _plans(client)
+    _no_busy_solver_and_the_next_plan_works(client, planner, solver, baseline)
 
 
 def test_a_solver_process_killed_mid_plan_is_solver_failed_and_the_next_plan_works(

@@ -23,13 +23,12 @@ from datetime import timedelta
 from pathlib import Path
 
 import pytest
-import rclpy
 import sympy
 import yaml
 from action_msgs.msg import GoalStatus
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from planner_harness import PlannerClient, PlannerProcess, parking_request
+from planner_harness import parking_request, planner_fixtures
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
@@ -365,25 +364,8 @@ NODE_LIMITS = {'max_grid_points': 60, 'default_grid_points': 30, 'max_state_dime
                'planning_timeout': 2.0, 'max_timeout': 3.0, 'max_definition_length': 4000}
 
 
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('fuzz_planner')
-    process = PlannerProcess(ros_env_module, folder / 'node.log', busy_policy='reject',
-                             recording_dir=str(folder), feedback_period=0.05, **NODE_LIMITS)
-    yield process
-    process.stop()
-
-
-@pytest.fixture(scope='module')
-def client(planner):
-    rclpy.init()
-    try:
-        client = PlannerClient('aghf_fuzz_client')
-        client.wait_for_planner(planner)
-        yield client
-        client.destroy()
-    finally:
-        rclpy.shutdown()
+planner, client = planner_fixtures('fuzz', record=True, busy_policy='reject',
+                                   feedback_period=0.05, **NODE_LIMITS)
 
 
 def wild_number():

@@ -9,16 +9,16 @@ import sys
 import time
 
 import pytest
-import rclpy
 import yaml
-from planner_harness import ROOT, PlannerClient, PlannerProcess, parking_request
+from planner_harness import (
+    node_stats,
+    parking_request,
+    planner_fixtures,
+)
+from system_zoo import dense_column
 
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from msg_adapters import ErrorCode, arrays_from_path, arrays_from_trajectory
-
-sys.path.insert(0, str(ROOT / 'bench'))
-from bench_derivation import dense_column  # noqa: E402
-from soak import node_stats  # noqa: E402
 
 PLAN = [sys.executable, '-m', 'aghf_planner.cli']
 MEMORY_BYTES = 3 * 2**30  # address space of a CLI run (numpy and sympy reserve some)
@@ -139,25 +139,8 @@ def test_sign_is_refused_up_front_with_its_reason(tmp_path):
 NODE_TIMEOUT = 30.0
 
 
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('hardening_planner')
-    process = PlannerProcess(ros_env_module, folder / 'node.log', default_grid_points=30,
-                             planning_timeout=NODE_TIMEOUT, busy_policy='reject')
-    yield process
-    process.stop()
-
-
-@pytest.fixture(scope='module')
-def client(planner):
-    rclpy.init()
-    try:
-        client = PlannerClient('aghf_hardening_client')
-        client.wait_for_planner(planner)
-        yield client
-        client.destroy()
-    finally:
-        rclpy.shutdown()
+planner, client = planner_fixtures(
+    'hardening', default_grid_points=30, planning_timeout=NODE_TIMEOUT, busy_policy='reject')
 
 
 def definition_request(system, start, goal, **fields):

@@ -5,47 +5,29 @@ node's memory stays bounded over 200 plans.
 One node process for the module, started with small limits so that 'at the limit' is cheap.
 """
 import math
-import sys
 import time
 
 import pytest
-import rclpy
 import yaml
 from action_msgs.msg import GoalStatus
-from planner_harness import ROOT, PlannerClient, PlannerProcess, parking_request
+from planner_harness import (
+    node_stats,
+    parking_request,
+    planner_fixtures,
+)
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from msg_adapters import ErrorCode
-
-sys.path.insert(0, str(ROOT / 'bench'))
-from soak import node_stats  # noqa: E402
 
 LIMITS = {'max_grid_points': 300, 'max_state_dimension': 4, 'max_s_max': 10.0,
           'max_timeout': 20.0, 'max_definition_length': 2000}
 RESULT_TIMEOUT = 2  # seconds a finished goal's result is kept (the node's default: 60)
 
 
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('limits_planner')
-    process = PlannerProcess(ros_env_module, folder / 'node.log', default_grid_points=30,
-                             planning_timeout=20.0, busy_policy='reject',
-                             result_timeout=RESULT_TIMEOUT, **LIMITS)
-    yield process
-    process.stop()
-
-
-@pytest.fixture(scope='module')
-def client(planner):
-    rclpy.init()
-    try:
-        client = PlannerClient('aghf_limits_client')
-        client.wait_for_planner(planner)
-        yield client
-        client.destroy()
-    finally:
-        rclpy.shutdown()
+planner, client = planner_fixtures(
+    'limits', default_grid_points=30, planning_timeout=20.0, busy_policy='reject',
+    result_timeout=RESULT_TIMEOUT, **LIMITS)
 
 
 def chain(n, extra=None):

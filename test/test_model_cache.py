@@ -9,6 +9,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from system_zoo import DENSE_COLUMN_3
 
 import aghf_planner as ap
 from aghf_planner import model_cache
@@ -17,8 +18,9 @@ from aghf_planner.systems import _cached_inputs, compiled_inputs
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# A system with its own complement and a state-dependent F: the numeric (not closed-form) path,
-# and a system that is never asked for its compiled F to choose a complement.
+# A system with its own complement and a state-dependent F (one state per entry: F_bar is still
+# inverted in closed form), a system that is never asked for its compiled F to choose a
+# complement; and one whose dense input column takes the numeric inverse of F_bar.
 CUSTOM = {
     'system': {'name': 'shear', 'states': ['x', 'y'], 'controls': ['u'],
                'drift': [0, '0.5*x'], 'inputs': [[1], ['1 + x**2/4']],
@@ -30,6 +32,8 @@ PROBLEMS = {
     'parallel_parking': 'parallel_parking',
     'double_integrator_free_velocity': 'double_integrator_free_velocity',
     'custom_complement': CUSTOM,
+    'dense_column': {'system': DENSE_COLUMN_3[0], 'start': [0, 0, 0], 'goal': [1, 0.5, 0],
+                     'terminal_time': 2.0, 'solver': {'grid_points': 30}},
 }
 
 PLAN_SCRIPT = textwrap.dedent("""

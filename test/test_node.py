@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from action_msgs.msg import GoalStatus
 from nav_msgs.msg import Path as PathMsg
@@ -20,8 +19,8 @@ from planner_harness import (
     MEDIUM_SOLVER,
     PARAMS_FILE,
     PlannerClient,
-    PlannerProcess,
     parking_request,
+    planner_fixtures,
 )
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
@@ -38,28 +37,9 @@ PAPER_T, PAPER_E = 1.4072, 21.1022
 GOAL = np.array([0.0, 1.0, 0.0])
 
 
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('planner')
-    process = PlannerProcess(
-        ros_env_module, folder / 'node.log', PARAMS_FILE,
-        max_grid_points=MAX_GRID_POINTS, max_state_dimension=MAX_STATES,
-        feedback_period=0.02, busy_policy='reject', queue_size=2, recording_dir=str(folder),
-    )
-    yield process
-    process.stop()
-
-
-@pytest.fixture(scope='module')
-def client(planner):
-    rclpy.init()
-    try:
-        client = PlannerClient()
-        client.wait_for_planner(planner)
-        yield client
-        client.destroy()
-    finally:
-        rclpy.shutdown()
+planner, client = planner_fixtures(
+    'node', PARAMS_FILE, record=True, max_grid_points=MAX_GRID_POINTS,
+    max_state_dimension=MAX_STATES, feedback_period=0.02, busy_policy='reject', queue_size=2)
 
 
 def _check_parking(answer):

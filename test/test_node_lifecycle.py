@@ -17,6 +17,7 @@ from planner_harness import (
     PlannerProcess,
     parking_mapping,
     parking_request,
+    planner_fixtures,
 )
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
@@ -151,26 +152,13 @@ def test_a_namespaced_renamed_node_takes_the_shipped_params_file(ros_env, rclpy_
 
 
 # --- one node for the rest -----------------------------------------------------------------------
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('lifecycle')
-    # recording_dir relative to the node's folder: the answers must name absolute paths.
-    process = PlannerProcess(ros_env_module, folder / 'node.log', PARAMS_FILE, queue_size=2,
-                             recording_dir='.', cwd=folder)
-    yield process
-    process.stop()
+def _start_in_folder(env, folder: Path) -> PlannerProcess:
+    """recording_dir relative to the node's folder: the answers must name absolute paths."""
+    return PlannerProcess(env, folder / 'node.log', PARAMS_FILE, queue_size=2,
+                          recording_dir='.', cwd=folder)
 
 
-@pytest.fixture(scope='module')
-def client(planner):
-    rclpy.init()
-    try:
-        client = PlannerClient('aghf_lifecycle_client')
-        client.wait_for_planner(planner)
-        yield client
-        client.destroy()
-    finally:
-        rclpy.shutdown()
+planner, client = planner_fixtures('lifecycle', start=_start_in_folder)
 
 
 def test_the_parking_plan_sends_its_first_and_last_snapshot_as_feedback(client):

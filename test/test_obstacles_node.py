@@ -9,9 +9,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import rclpy
 from nav_msgs.msg import OccupancyGrid
-from planner_harness import PARAMS_FILE, PlannerClient, PlannerProcess
+from planner_harness import PARAMS_FILE, planner_fixtures
 from test_obstacles import (
     CORRIDOR_PROBLEM,
     INFLATION,
@@ -34,25 +33,7 @@ from msg_adapters import ErrorCode, arrays_from_trajectory
 MAP_TOPIC = '/aghf_test_map'
 
 
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('planner')
-    process = PlannerProcess(ros_env_module, folder / 'node.log', PARAMS_FILE,
-                             map_topic=MAP_TOPIC, recording_dir=str(folder))
-    yield process
-    process.stop()
-
-
-@pytest.fixture(scope='module')
-def client(planner):
-    rclpy.init()
-    try:
-        client = PlannerClient('aghf_obstacle_client')
-        client.wait_for_planner(planner)
-        yield client
-        client.destroy()
-    finally:
-        rclpy.shutdown()
+planner, client = planner_fixtures('obstacle', PARAMS_FILE, record=True, map_topic=MAP_TOPIC)
 
 
 def planned(answer, start, dynamics):

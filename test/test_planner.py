@@ -3,8 +3,11 @@
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from system_zoo import DENSE_COLUMN_3, DENSE_COLUMN_4
 
 import aghf_planner as ap
+from aghf_planner.model import flow_model
+from aghf_planner.systems import complement_columns, system_from_mapping
 
 PAPER_T = 1.4072
 PAPER_E = 21.1022
@@ -245,9 +248,10 @@ def test_state_names_never_collide_with_internal_symbols(names):
 
 
 def test_a_dense_state_dependent_system_derives_quickly():
-    # F depends on the state in every row: an orthogonal complement (and a symbolic inverse of
-    # F_bar) would take minutes to derive; the unit-vector complement and the numeric inverse
-    # keep it well under a second.
+    # F depends on the state in every row: an orthogonal complement would take minutes to
+    # derive; the unit-vector complement keeps it well under a second. Each entry of F depends
+    # on one state at most, so F_bar is still inverted in closed form (the numeric inverse:
+    # test_a_dense_input_column_plans_through_the_numeric_inverse below).
     system = {'states': ['p', 'q', 'r', 's'], 'controls': ['u'],
               'drift': ['sin(q)', 'cos(r)*p', 's*p', 'sin(p*q)'],
               'inputs': [['1 + sin(p)/10'], ['cos(q)'], ['1/2'], ['1 + r**2']]}
@@ -257,3 +261,21 @@ def test_a_dense_state_dependent_system_derives_quickly():
     r = ap.plan(problem, timeout=60)
     assert r.status not in (ap.PlanStatus.TIMEOUT, ap.PlanStatus.INTERNAL_ERROR), r.message
     assert r.solve_seconds < 30  # a bound on a hang, not a speed test
+
+
+@pytest.mark.parametrize('system, dynamics, goal, free_time', [
+    (*DENSE_COLUMN_3, [1.0, 0.5, 0.0], False),
+    (*DENSE_COLUMN_3, [1.0, 0.5, 0.0], True),
+    (*DENSE_COLUMN_4, [0.2, 0.0, 0.0, 0.0], False),
+], ids=['3_states_fixed_time', '3_states_free_time', '4_states_fixed_time'])
+def test_a_dense_input_column_plans_through_the_numeric_inverse(system, dynamics, goal,
+                                                                  free_time):
+    start = [0.0] * len(goal)
+    parsed = system_from_mapping(system)
+    columns = complement_columns(parsed, np.array([start, goal]))
+    assert flow_model(parsed, free_time, columns).closed_form is None
+    r = ap.plan({'system': system, 'start': start, 'goal': goal, 'terminal_time': 2.0,
+                 'free_terminal_time': free_time}, timeout=120)
+    assert r.success and r.status is ap.PlanStatus.CONVERGED, r.message
+    states = integrate_controls(r, dynamics)
+    assert np.linalg.norm(states[-1] - goal) <= 2 * r.settings['tolerance']

@@ -4,25 +4,16 @@ each with its own rclpy context, send a mix of valid and invalid requests for ab
 Every request gets a definite answer (BUSY counts), the invalid ones their own code even under
 load, the node neither leaks threads nor open files, and the latency percentiles are reported.
 """
-import sys
 
-import pytest
-from planner_harness import ROOT, PlannerProcess
-
-sys.path.insert(0, str(ROOT / 'bench'))
-import soak  # noqa: E402
+import soak_harness as soak
+from planner_harness import planner_fixtures
 
 DURATION = 20.0
 CLIENTS = 4
 
 
-@pytest.fixture(scope='module')
-def planner(ros_env_module, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('soak_planner')
-    process = PlannerProcess(ros_env_module, folder / 'node.log', busy_policy='queue',
-                             recording_dir=str(folder), **soak.NODE_PARAMETERS)
-    yield process
-    process.stop()
+planner, _ = planner_fixtures('soak', record=True, busy_policy='queue',
+                              **soak.NODE_PARAMETERS)
 
 
 def test_four_clients_for_twenty_seconds_every_request_answered_nothing_leaked(
