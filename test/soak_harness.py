@@ -18,13 +18,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
-from planner_harness import (
-    LONG_SOLVER,
-    ROOT,
-    node_stats,
-    parking_request,
-    proc_alive,
-)
+from planner_harness import LONG_SOLVER, ROOT, node_stats, parking_request, proc_alive
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_planner.ros_client import ClientError

@@ -10,11 +10,7 @@ import time
 
 import pytest
 import yaml
-from planner_harness import (
-    node_stats,
-    parking_request,
-    planner_fixtures,
-)
+from planner_harness import node_stats, parking_request, planner_fixtures
 from system_zoo import dense_column
 
 from aghf_interfaces.srv import PlanMotion as PlanMotionService

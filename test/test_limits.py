@@ -10,11 +10,7 @@ import time
 import pytest
 import yaml
 from action_msgs.msg import GoalStatus
-from planner_harness import (
-    node_stats,
-    parking_request,
-    planner_fixtures,
-)
+from planner_harness import node_stats, parking_request, planner_fixtures
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
