@@ -16,11 +16,12 @@ import numpy as np
 
 from .constraints import BOUND_WEIGHT, MAX_WEIGHT, OBSTACLE_WEIGHT, STAGE_FACTOR, KeepClear
 from .errors import AghfError, ProblemError, SystemDefinitionError
+from .extraction import PathDiverged, extract
 from .flow import CancelCheck, Discretization, FlowResult, integrate_flow, newton_polish
 from .model import FlowModel, flow_model
 from .problem import Limits, Problem, load_problem
 from .result import PlanResult, PlanStatus, Snapshot
-from .stages import Stage, Tightened, refine_grid, tighten
+from .stages import Stage, Tightened, endpoint_error, refine_grid, tighten
 from .systems import complement_columns
 
 log = logging.getLogger(__name__)
@@ -172,7 +173,7 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
             attempt, PlanStatus.MAX_S_REACHED,
             f'{flow.message}; tried the terminal_time guesses '
             f'{", ".join(f"{g:.3g}" for g in tried)}: give a smaller terminal_time guess, an '
-            'initial_curve, or a fixed terminal_time', t_start)
+            'initial_curve, or a fixed terminal_time', t_start, **run.path_of(attempt))
     restarted = (f'; restarted from terminal_time {tried[-1]:.3g} after the guess '
                  f'{tried[0]:.3g} ran away to ever longer motions' if len(tried) > 1 else '')
     return run.finish(attempt, restarted, t_start)
@@ -339,6 +340,22 @@ class _Run:
             raise _Stopped(flow.status, flow.message.replace('during the flow',
                                                              'while tightening the plan'))
         return flow.curve, its + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
+
+    def path_of(self, attempt: _Attempt) -> dict[str, Any]:
+        """The fields of the path the attempt's last curve drives, for a plan that failed after
+        the flow (the answer still carries a path); none when it is not finite."""
+        problem = self.problem
+        try:
+            ex = extract(attempt.disc, attempt.flow.curve, problem.solver.substeps,
+                         problem.control_bounds)
+        except PathDiverged:
+            return {}
+        if not np.all(np.isfinite(ex.states)):
+            return {}
+        return dict(terminal_time=ex.terminal_time, energy=ex.energy, time=ex.time,
+                    states=ex.states, controls=ex.controls,
+                    endpoint_error=endpoint_error(ex, np.array(problem.goal),
+                                                  ~np.array(problem.goal_free)))
 
     def result(self, attempt: _Attempt, status: PlanStatus, message: str, t_start: float,
                success: bool = False, **fields: Any) -> PlanResult:

@@ -18,19 +18,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'test'))  # bench uses the tests' helpers, never the reverse
 
-
-def dense_column(n: int) -> dict:
-    """n states, one control, a drift chain and one input column dense in the state."""
-    states = [f'x{i}' for i in range(n)]
-    column = [
-        [f'1 + sin({" + ".join(f"{(j + 1) / 10:g}*x{j}" for j in range(n) if j != i)})/10'
-         f'*cos(x{i})']
-        for i in range(n)
-    ]
-    return {'name': f'dense_column_{n}', 'states': states, 'controls': ['u'],
-            'drift': [f'x{(i + 1) % n}' for i in range(n)], 'inputs': column}
-
+from system_zoo import dense_column  # noqa: E402
 
 _CHILD = """
 import json, resource, sys, time

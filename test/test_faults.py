@@ -28,6 +28,7 @@ from planner_harness import (
 )
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from system_zoo import dense_column
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
@@ -243,16 +244,7 @@ def test_a_timed_out_plan_leaves_no_worker_and_the_next_plan_works(client, plann
 STUCK_N = 14
 
 
-def _dense_entry(i: int) -> str:
-    others = ' + '.join(f'{(j + 1) / 10:g}*x{j}' for j in range(STUCK_N) if j != i)
-    return f'1 + sin({others})/10*cos(x{i})'
-
-
-STUCK_SYSTEM = {
-    'states': [f'x{i}' for i in range(STUCK_N)], 'controls': ['u'],
-    'drift': [f'x{(i + 1) % STUCK_N}' for i in range(STUCK_N)],
-    'inputs': [[_dense_entry(i)] for i in range(STUCK_N)],
-}
+STUCK_SYSTEM = dense_column(STUCK_N)
 
 
 def _stuck_request(kind=PlanMotionService.Request):
