@@ -239,9 +239,9 @@ def test_a_timed_out_plan_leaves_no_worker_and_the_next_plan_works(client, plann
     _plans(client)
 
 
-# A step the core cannot interrupt: sympy deriving a 14-state system whose one input column is
+# A step the core cannot interrupt: sympy deriving a 16-state system whose one input column is
 # dense in the state (seconds of symbolic work in one call; bench/bench_derivation.py).
-STUCK_N = 14
+STUCK_N = 16
 
 
 STUCK_SYSTEM = dense_column(STUCK_N)

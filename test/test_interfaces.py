@@ -221,6 +221,9 @@ def test_service_call_between_processes_over_loopback(ros_env, tmp_path):
                 assert time.monotonic() < deadline, (
                     f'service not discovered in 30 s:\n{server_log.read_text()}'
                 )
+            # Discovery of the service is not yet the match of its response writer with this
+            # client's reader (a loaded machine shows the gap): give the match a moment.
+            time.sleep(1.0)
             future = client.call_async(_request(PlanMotion.Request))
             rclpy.spin_until_future_complete(node, future, timeout_sec=30)
             assert future.done(), f'no answer in 30 s:\n{server_log.read_text()}'
