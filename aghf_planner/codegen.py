@@ -69,9 +69,10 @@ def lambdify(args: Sequence[Any], expressions: Any, *, modules: Any = 'numpy',
     names = {sym: f'{GENERATED_PREFIX}{i}' for i, sym in enumerate(symbols)}
     # A matrix goes as nested lists: lambdify puts the names of the symbols of an expression
     # that has .atoms (a Matrix does) into the generated code's namespace, shadowing functions.
+    # (strict: numbers and sympy objects only; text is never parsed here)
     items = expressions.tolist() if isinstance(expressions, sympy.MatrixBase) else [
-        sympy.sympify(e) for e in expressions]
-    free = set().union(*(sympy.sympify(e).free_symbols for e in _flat(items)))
+        sympy.sympify(e, strict=True) for e in expressions]
+    free = set().union(*(sympy.sympify(e, strict=True).free_symbols for e in _flat(items)))
     if not free <= set(names):
         stray = ', '.join(sorted(map(str, free - set(names))))
         raise ValueError(f'expressions use symbols that are not arguments: {stray}')

@@ -1,5 +1,27 @@
-"""System definitions the tests share (bench/bench_derivation.py times dense_column too)."""
+"""System definitions the tests share (bench/bench_derivation.py times dense_column too), and
+the independent integration of a plan's returned controls."""
 import numpy as np
+import sympy
+from scipy.integrate import solve_ivp
+
+
+def integrate_returned_controls(problem, result, t_eval=None):
+    """The system's own expressions (compiled here, apart from the planner's model) driven by
+    the returned controls, linear between nodes, by solve_ivp: the states at ``t_eval``, or
+    at the end."""
+    system = problem.system
+    u = sympy.symbols(f'u0:{system.m}', real=True)
+    f = sympy.lambdify([system.symbols, u], list(
+        sympy.Matrix(system.drift) + sympy.Matrix(system.inputs) * sympy.Matrix(u)), 'numpy')
+
+    def rhs(t, x):
+        return np.array(f(x, [np.interp(t, result.time, c) for c in result.controls.T]),
+                        dtype=float)
+
+    sol = solve_ivp(rhs, (result.time[0], result.time[-1]), result.states[0], method='DOP853',
+                    t_eval=t_eval, rtol=1e-10, atol=1e-12,
+                    max_step=float(np.min(np.diff(result.time))))
+    return sol.y.T if t_eval is not None else sol.y[:, -1]
 
 
 def dense_column(n: int) -> dict:

@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import sympy
-from scipy.integrate import solve_ivp
+from system_zoo import integrate_returned_controls
 
 import aghf_planner as ap
 
@@ -29,23 +28,6 @@ def _reference(path: Path) -> dict:
         else REFERENCES[path.stem]
 
 
-def _dense_path(problem: ap.Problem, result: ap.PlanResult) -> np.ndarray:
-    """The states along the returned controls, about every 1 ms and at the end, by solve_ivp."""
-    system = problem.system
-    u = sympy.symbols(f'u0:{system.m}', real=True)
-    f = sympy.lambdify([system.symbols, u], list(
-        sympy.Matrix(system.drift) + sympy.Matrix(system.inputs) * sympy.Matrix(u)), 'numpy')
-
-    def rhs(t, x):
-        return np.array(f(x, [np.interp(t, result.time, c) for c in result.controls.T]),
-                        dtype=float)
-
-    t = np.linspace(result.time[0], result.time[-1], int(1e3 * (result.time[-1] - result.time[0])))
-    sol = solve_ivp(rhs, (result.time[0], result.time[-1]), result.states[0], t_eval=t,
-                    rtol=1e-10, atol=1e-12, max_step=float(np.min(np.diff(result.time))))
-    return sol.y.T
-
-
 @pytest.mark.parametrize('path', FILES, ids=[f.stem for f in FILES])
 def test_constrained_plans_keep_their_constraints_within_2_percent_of_collocation(path):
     problem = ap.load_problem(path)
@@ -53,7 +35,8 @@ def test_constrained_plans_keep_their_constraints_within_2_percent_of_collocatio
     r = ap.plan(problem, timeout=60)
     assert r.success, r.message
     assert r.energy == pytest.approx(ref['reference']['energy'], rel=E_RTOL)
-    states = _dense_path(problem, r)
+    states = integrate_returned_controls(problem, r, np.linspace(
+        r.time[0], r.time[-1], int(1e3 * (r.time[-1] - r.time[0]))))  # every ms, and the end
     held = ~np.array(problem.goal_free)
     assert np.max(np.abs(states[-1] - problem.goal)[held]) <= 2 * r.settings['tolerance']
     pose = problem.system.pose_map()

@@ -466,10 +466,10 @@ NODE_WIRE_LIMITS = RequestLimits(max_definition_length=NODE_LIMITS['max_definiti
 PLAN_OUTCOMES = {ErrorCode.NONE, ErrorCode.NOT_CONVERGED, ErrorCode.SOLVER_FAILED,
                  ErrorCode.TIMEOUT, ErrorCode.INVALID_SYSTEM}  # (a singular F-bar on the way)
 _seen_codes = []
-# Core bugs found by this fuzz and reported (test_faults.py has them as strict xfails): the
-# integrated path leaves the drift's domain and the math-module dynamics raise.
-KNOWN_INTERNAL_ERRORS = {'internal error: math range error', 'internal error: math domain error'}
-KNOWN_TRACEBACK_ENDS = {'OverflowError: math range error', 'ValueError: math domain error'}
+# Core bugs found by this fuzz and not yet fixed: none. (The math range and domain errors of an
+# integrated path leaving the drift's domain are DIVERGED now; test_faults.py tests them.)
+KNOWN_INTERNAL_ERRORS: set[str] = set()
+KNOWN_TRACEBACK_ENDS: set[str] = set()
 
 
 def _unknown_tracebacks(log):

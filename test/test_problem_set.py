@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import sympy
-from scipy.integrate import solve_ivp
+from system_zoo import integrate_returned_controls
 
 import aghf_planner as ap
 
@@ -23,22 +22,6 @@ PROBLEMS = Path(__file__).parent / 'data' / 'problems'
 FILES = sorted(PROBLEMS.glob('*.yaml'))
 REFERENCES = json.loads((PROBLEMS / 'references.json').read_text())['problems']
 E_RTOL = 0.01
-
-
-def integrate_returned_controls(problem: ap.Problem, result: ap.PlanResult) -> np.ndarray:
-    """The end state of the system driven by the returned controls (linear between nodes)."""
-    system = problem.system
-    u = sympy.symbols(f'u0:{system.m}', real=True)
-    f = sympy.lambdify([system.symbols, u], list(
-        sympy.Matrix(system.drift) + sympy.Matrix(system.inputs) * sympy.Matrix(u)), 'numpy')
-
-    def rhs(t, x):
-        return np.array(f(x, [np.interp(t, result.time, c) for c in result.controls.T]),
-                        dtype=float)
-
-    sol = solve_ivp(rhs, (result.time[0], result.time[-1]), result.states[0], method='DOP853',
-                    rtol=1e-10, atol=1e-12, max_step=float(np.min(np.diff(result.time))))
-    return sol.y[:, -1]
 
 
 def test_the_problem_set_has_a_reference_for_every_problem():
