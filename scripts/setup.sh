@@ -229,9 +229,20 @@ for item in ('package.xml', 'config', 'launch'):
     link(root / item, share / item)
 scripts = venv / 'lib' / 'aghf_planner'
 scripts.mkdir(parents=True, exist_ok=True)
+missing = []
 for entry in importlib.metadata.distribution('aghf_planner').entry_points:
-    if entry.group == 'console_scripts':
-        link(venv / 'bin' / entry.name, scripts / entry.name)
+    if entry.group != 'console_scripts':
+        continue
+    # A PEP 660 editable install writes the scripts to bin/ (linked here); a legacy one
+    # (`setup.py develop`, older pip) already writes them here, per setup.cfg's script_dir.
+    target, name = venv / 'bin' / entry.name, scripts / entry.name
+    if target.exists():
+        link(target, name)
+    elif not name.exists():
+        missing.append(entry.name)
+if missing:
+    sys.exit(f'[setup] ERROR: console scripts not installed: {", ".join(missing)}; '
+             f'remove {venv} and run scripts/setup.sh again')
 EOF
 
 "$VENV/bin/python" -c 'import rclpy, aghf_interfaces.srv, aghf_interfaces.action
