@@ -66,6 +66,11 @@ def slip_path_end(disc: Discretization, X: np.ndarray, substeps: int = 1) -> np.
                           substeps)[-1]
 
 
+def midpoint_controls(disc: Discretization, X: np.ndarray) -> np.ndarray:
+    """The curve's controls at the interval midpoints, in true time (before any clipping)."""
+    return _true_inputs(disc, X)[1]
+
+
 def _true_inputs(disc: Discretization, X: np.ndarray):
     """Node times, the controls and the complement's slip per interval, in true time."""
     model = disc.model

@@ -19,7 +19,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .extraction import Extraction, PathDiverged, extract, integrate_path, slip_path_end
+from .extraction import (
+    Extraction,
+    PathDiverged,
+    extract,
+    integrate_path,
+    midpoint_controls,
+    slip_path_end,
+)
 from .flow import Discretization
 from .settings import SolverSettings
 
@@ -183,6 +190,11 @@ def tighten(
         run.record(kind, disc, X, err, defect, its, t0)
         if not np.isfinite(err) or not np.isfinite(ex.energy):
             return run.done(disc, X, ex, err, False, diverged_at=float(ex.time[-1]))
+        if err > settings.tolerance and _clipped(disc, X, bounds):
+            # The miss is the clipping's, which no stage here removes: the caller raises the
+            # bound's weight first (constraints.KeepClear), then tightens again.
+            return run.done(disc, X, ex, err, False,
+                            why_stopped='the control bounds, which clip the controls')
         if err <= settings.tolerance:
             if run.accurate(disc, ex):
                 return run.done(disc, X, ex, err, True)
@@ -301,6 +313,14 @@ def _sensitivity(run: Callable[[np.ndarray], np.ndarray], controls: np.ndarray,
             trial[:, j] += scale * basis[:, i]
             S[:, j * k + i] = (run(trial)[-1] - end)[held] / scale
     return S
+
+
+def _clipped(disc: Discretization, X: np.ndarray, bounds: np.ndarray | None) -> bool:
+    """Whether the curve's controls leave the bounds (so extraction clips them)."""
+    if bounds is None:
+        return False
+    u = midpoint_controls(disc, X)
+    return bool(np.any(u < bounds[:, 0]) or np.any(u > bounds[:, 1]))
 
 
 def _penalty(disc: Discretization) -> float:
