@@ -1,23 +1,23 @@
 """Plans that keep clear (issue 13): obstacle and control-bound penalties raised in stages.
 
 :class:`KeepClear` is the planner's one hook: it routes the initial curve around the obstacles
-when the straight line crosses one, and flows in stages, each warm-started from the last steady
-state, raising the obstacle weight while the *integrated* path comes closer than a margin and
-the bound weight while the extracted control leaves its bounds. A stage loop of the solver
-(penalty stages, grid refinement) can instead build its discretisations with
-:meth:`KeepClear.terms` and ask :meth:`KeepClear.raises` after each stage which weights to raise.
+when the straight line crosses one, gives the penalties for every discretisation
+(:meth:`KeepClear.terms`), and tells the planner's constraint stages which weight to raise
+(:meth:`KeepClear.raises`): the obstacle weight while the curve comes closer than a margin, the
+dynamics penalty while the curve keeps clear but the integrated path does not, the bound weight
+while the extracted control leaves its bounds.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .errors import ProblemError
-from .extraction import Extraction, extract
-from .flow import Discretization, FlowResult, integrate_flow
+from .extraction import Extraction, midpoint_controls
+from .flow import Discretization
 from .model import FlowModel
 from .obstacles import (
     Clearance,
@@ -29,15 +29,13 @@ from .obstacles import (
     route,
 )
 from .problem import Problem
-from .status import PlanStatus
 
 OBSTACLE_WEIGHT = 1e2
 """The obstacle penalty's first weight, per unit time and squared length of intrusion."""
 BOUND_WEIGHT = 1e1
 """The control-bound penalty's first weight, per unit time and squared excess of control."""
 STAGE_FACTOR = 10.0
-MAX_STAGES = 8
-"""At most this many flows: the first, then one per raise of the weights."""
+"""A raise multiplies a weight by this (the planner's constraint stages, planner.py)."""
 MAX_WEIGHT = 1e8
 """No weight (nor the dynamics penalty) is raised beyond this."""
 
@@ -133,12 +131,6 @@ class KeepClear:
                                       model.n, model.scale_index))
         return tuple(out)
 
-    def discretization(self, disc: Discretization, penalty: float, obstacle_weight: float,
-                       bound_weight: float) -> Discretization:
-        """``disc``'s grid with this dynamics penalty and the penalties at these weights."""
-        return Discretization(self.model, disc.grid, disc.fixed, penalty,
-                              self.terms(obstacle_weight, bound_weight))
-
     def raises(self, disc: Discretization, X: np.ndarray, ex: Extraction) -> tuple[bool, ...]:
         """Which weights to raise: (dynamics penalty, obstacle, bound); none when all hold.
 
@@ -160,76 +152,10 @@ class KeepClear:
             out['clearance'] = _finite(self.field.minimum(ex.states))
             out['min_distance'] = _finite(self.field.distance(ex.states))
         if self.bounds is not None:
-            out['control_bound_violation'] = bound_violation(self.bounds, _midpoint_controls(
-                disc, X))
+            out['control_bound_violation'] = bound_violation(self.bounds,
+                                                             midpoint_controls(disc, X))
             out['bounds_hold'] = bound_violation(self.bounds, ex.controls) <= 0
         return out
 
-    def flow_in_stages(self, disc: Discretization, X0: np.ndarray, settings, *, snapshot_s=(),
-                       on_snapshot=None, should_stop=None, deadline=None
-                       ) -> tuple[FlowResult, Discretization, dict[str, Any]]:
-        """Flow, then raise the weights that :meth:`raises` names and flow on, in stages.
-
-        Each stage starts from the last steady state. Returns the last flow, its
-        discretisation and the stages (weights, clearance, bound violation, s) for ``stats``.
-        The s of later stages continues from the earlier ones.
-        """
-        weights = [settings.penalty, OBSTACLE_WEIGHT, BOUND_WEIGHT]
-        stages: list[dict[str, Any]] = []
-        X, s_offset, total = X0, 0.0, None
-        for k in range(MAX_STAGES):
-            stage_disc = self.discretization(disc, *weights)
-            shifted = None if on_snapshot is None else _shifted(on_snapshot, s_offset, k > 0)
-            flow = integrate_flow(stage_disc, X, settings,
-                                  snapshot_s=snapshot_s if k == 0 else (),
-                                  on_snapshot=shifted, should_stop=should_stop,
-                                  deadline=deadline)
-            total = flow if total is None else _joined(total, flow, s_offset)
-            if flow.status < 0 or flow.status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
-                break
-            ex = extract(stage_disc, flow.curve, settings.substeps, self.bounds)
-            raise_ = self.raises(stage_disc, flow.curve, ex)
-            stages.append({'penalty': weights[0], 'obstacle_weight': weights[1],
-                           'bound_weight': weights[2], 's_final': float(s_offset + flow.s_final),
-                           **self.measure(stage_disc, flow.curve, ex)})
-            if not any(raise_):
-                break
-            weights = [min(w * STAGE_FACTOR, MAX_WEIGHT) if up else w
-                       for w, up in zip(weights, raise_)]
-            X, s_offset = flow.curve, s_offset + flow.s_final
-        return total, stage_disc, {'constraint_stages': stages}
-
-
 def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
-
-
-def _midpoint_controls(disc: Discretization, X: np.ndarray) -> np.ndarray:
-    """The extracted control at the interval midpoints (what the bound penalty acts on)."""
-    model = disc.model
-    c = disc.residual(X)[:, model.control_slice]
-    if model.free_terminal_time:
-        c = c / ((X[:-1, model.scale_index] + X[1:, model.scale_index]) / 2)[:, None]
-    return c
-
-
-def _shifted(on_snapshot, offset: float, skip_start: bool):
-    """``on_snapshot`` with s shifted by the earlier stages (and a stage's s = 0 dropped)."""
-    def call(s: float, action: float, X: np.ndarray) -> None:
-        if skip_start and s == 0:
-            return
-        on_snapshot(s + offset, action, X)
-    return call
-
-
-def _joined(a: FlowResult, b: FlowResult, offset: float) -> FlowResult:
-    """Flow ``b`` continuing flow ``a``: counts summed, histories joined, s continued."""
-    history = b.action_history.copy()
-    history[:, 0] += offset
-    return replace(
-        b, s_final=offset + b.s_final,
-        action_history=np.concatenate([a.action_history, history[1:]]),
-        steps=a.steps + b.steps, rhs_evaluations=a.rhs_evaluations + b.rhs_evaluations,
-        jacobian_evaluations=a.jacobian_evaluations + b.jacobian_evaluations,
-        polish_iterations=a.polish_iterations + b.polish_iterations,
-        polish_restarts=a.polish_restarts + b.polish_restarts)

@@ -21,7 +21,7 @@ from .flow import CancelCheck, Discretization, FlowResult, integrate_flow, newto
 from .model import FlowModel, flow_model
 from .problem import Limits, Problem, load_problem
 from .result import PlanResult, PlanStatus, Snapshot
-from .stages import Stage, Tightened, endpoint_error, refine_grid, tighten
+from .stages import Stage, Tightened, endpoint_error, penalty_of, refine_grid, tighten
 from .systems import complement_columns
 
 log = logging.getLogger(__name__)
@@ -239,7 +239,7 @@ class _Run:
             tt = disc.true_time(X)
             n = self.problem.system.n
             self.on_snapshot(Snapshot(s, action, tt, X[:, :n].copy(), float(tt[-1]), stage,
-                                      _penalty_of(disc), endpoint_error))
+                                      penalty_of(disc), endpoint_error))
 
     def attempt(self, problem: Problem) -> _Attempt:
         """Flow the initial curve of ``problem`` to its steady state (S3).
@@ -400,7 +400,7 @@ class _Run:
             if out.extraction is None:
                 break
             raise_penalty, *raise_weights = kc.raises(out.disc, out.curve, out.extraction)
-            log_.append({'penalty': _penalty_of(out.disc), 'obstacle_weight': self.weights[0],
+            log_.append({'penalty': penalty_of(out.disc), 'obstacle_weight': self.weights[0],
                          'bound_weight': self.weights[1],
                          **kc.measure(out.disc, out.curve, out.extraction)})
             if not (raise_penalty or any(raise_weights)):
@@ -410,7 +410,7 @@ class _Run:
             disc = out.disc.copy()
             disc.terms = self.terms()
             if raise_penalty:
-                disc.d[: self.model.n_penalised] = min(_penalty_of(disc) * STAGE_FACTOR,
+                disc.d[: self.model.n_penalised] = min(penalty_of(disc) * STAGE_FACTOR,
                                                        MAX_WEIGHT)
             X, _, converged = self.resolve(disc, out.curve)
             if not converged:
@@ -475,10 +475,6 @@ class _Stopped(Exception):
     def __init__(self, status: PlanStatus, message: str):
         super().__init__(message)
         self.status, self.message = status, message
-
-
-def _penalty_of(disc: Discretization) -> float:
-    return float(disc.d[0]) if disc.model.n_penalised else 1.0
 
 
 def _stages_note(stages: list) -> str:

@@ -84,7 +84,7 @@ def refine_grid(disc: Discretization, X: np.ndarray, N: int,
     grid = np.linspace(disc.grid[0], disc.grid[-1], N)
     X_new = np.column_stack([np.interp(grid, disc.grid, X[:, i]) for i in range(disc.n)])
     X_new[0], X_new[-1] = X[0], X[-1]
-    new = Discretization(disc.model, grid, fixed_mask(N), _penalty(disc), disc.terms)
+    new = Discretization(disc.model, grid, fixed_mask(N), penalty_of(disc), disc.terms)
     new.d = disc.d.copy()
     mid_old = (disc.grid[:-1] + disc.grid[1:]) / 2
     mid_new = (grid[:-1] + grid[1:]) / 2
@@ -125,7 +125,7 @@ class _Tightening:
 
     def record(self, kind: str, disc: Discretization, X: np.ndarray, err: float,
                defect: float, its: int, t0: float) -> None:
-        self.stages.append(Stage(kind, _penalty(disc), disc.N, err, defect, its,
+        self.stages.append(Stage(kind, penalty_of(disc), disc.N, err, defect, its,
                                  time.monotonic() - t0))
         if self.on_stage is not None:
             self.on_stage(self.stages[-1], disc, X)
@@ -323,7 +323,8 @@ def _clipped(disc: Discretization, X: np.ndarray, bounds: np.ndarray | None) -> 
     return bool(np.any(u < bounds[:, 0]) or np.any(u > bounds[:, 1]))
 
 
-def _penalty(disc: Discretization) -> float:
+def penalty_of(disc: Discretization) -> float:
+    """The dynamics penalty of a discretisation (1 when nothing is penalised)."""
     return float(disc.d[0]) if disc.model.n_penalised else 1.0
 
 
