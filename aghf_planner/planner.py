@@ -21,7 +21,15 @@ from .flow import CancelCheck, Discretization, FlowResult, integrate_flow, newto
 from .model import FlowModel, flow_model
 from .problem import Limits, Problem, load_problem
 from .result import PlanResult, PlanStatus, Snapshot
-from .stages import Stage, Tightened, endpoint_error, penalty_of, refine_grid, tighten
+from .stages import (
+    Stage,
+    Tightened,
+    endpoint_error,
+    penalty_of,
+    refine_grid,
+    resampled,
+    tighten,
+)
 from .systems import complement_columns
 
 log = logging.getLogger(__name__)
@@ -188,11 +196,6 @@ def _flow_result(status: PlanStatus, message: str, X: np.ndarray, history: list,
                       polish_iterations=polish, residual=residual)
 
 
-def _resampled(X: np.ndarray, grid: np.ndarray, new_grid: np.ndarray) -> np.ndarray:
-    """Curve ``X`` on ``grid`` linearly interpolated onto ``new_grid``."""
-    return np.column_stack([np.interp(new_grid, grid, X[:, i]) for i in range(X.shape[1])])
-
-
 def _time_guesses(problem: Problem) -> list[float]:
     """The terminal-time guesses tried in turn: the user's, then halved (free T only)."""
     if not problem.free_terminal_time:
@@ -272,7 +275,7 @@ class _Run:
         grid = np.linspace(disc.grid[0], disc.grid[-1], N)
         coarse = Discretization(model, grid, fixed_mask(problem, model, N), settings.penalty,
                                 disc.terms)
-        X = _resampled(X0, disc.grid, grid)
+        X = resampled(X0, disc.grid, grid)
         history = [(0.0, coarse.action(X))]
         # Held until the attempt settles: a failed one hands over to the full flow, whose own
         # s starts again at 0, and the recording must show one flow.
@@ -314,7 +317,7 @@ class _Run:
         """Snapshots of coarse curves, interpolated onto the full grid for display."""
         for s, action, X in pending or ():
             grid = np.linspace(disc.grid[0], disc.grid[-1], len(X))
-            self.snapshot(disc, s, action, _resampled(X, grid, disc.grid))
+            self.snapshot(disc, s, action, resampled(X, grid, disc.grid))
 
     def full_flow(self, problem: Problem, disc: Discretization, X0: np.ndarray) -> _Attempt:
         """The heat flow on the full grid by scipy's stiff integrator, then the polish."""

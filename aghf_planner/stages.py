@@ -78,11 +78,16 @@ def largest_defect(disc: Discretization, X: np.ndarray) -> float:
     return float(np.max(np.abs(disc.defect(X)), initial=0.0))
 
 
+def resampled(X: np.ndarray, grid: np.ndarray, new_grid: np.ndarray) -> np.ndarray:
+    """Curve ``X`` on ``grid`` linearly interpolated onto ``new_grid``."""
+    return np.column_stack([np.interp(new_grid, grid, X[:, i]) for i in range(X.shape[1])])
+
+
 def refine_grid(disc: Discretization, X: np.ndarray, N: int,
                 fixed_mask: Callable[[int], np.ndarray]) -> tuple[Discretization, np.ndarray]:
     """The curve and the multipliers interpolated onto ``N`` equally spaced nodes."""
     grid = np.linspace(disc.grid[0], disc.grid[-1], N)
-    X_new = np.column_stack([np.interp(grid, disc.grid, X[:, i]) for i in range(disc.n)])
+    X_new = resampled(X, disc.grid, grid)
     X_new[0], X_new[-1] = X[0], X[-1]
     new = Discretization(disc.model, grid, fixed_mask(N), penalty_of(disc), disc.terms)
     new.d = disc.d.copy()
