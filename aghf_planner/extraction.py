@@ -112,32 +112,32 @@ def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndar
                    substeps: int = 1) -> np.ndarray:
     """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes.
 
-    ``dynamics`` is scalar (math-module) code, called on lists: the fastest for one path. A
+    ``dynamics`` is scalar (math-module) code, called on lists, and the loop is on lists too:
+    for one path of a few states that is several times faster than numpy's small arrays. A
     value outside its domain (log of a negative, 1/0), an overflow or a non-finite state raise
     :class:`PathDiverged` naming the time, instead of a math error.
     """
-    states = np.empty((len(time), len(x0)))
+    t, U = time.tolist(), controls.tolist()
     x = [float(v) for v in x0]
-    states[0] = x
-    n = len(x)
-    for k in range(len(time) - 1):
-        t0, t1 = time[k], time[k + 1]
-        u0, u1 = controls[k], controls[k + 1]
-        h = (t1 - t0) / substeps
+    out = [x]
+    for k in range(len(t) - 1):
+        h = (t[k + 1] - t[k]) / substeps
+        u0, u1 = U[k], U[k + 1]
+        du = [(b - a) / substeps for a, b in zip(u0, u1)]
         try:
             for j in range(substeps):
-                a = j / substeps
-                ua = [float(v) for v in u0 + a * (u1 - u0)]
-                ub = [float(v) for v in u0 + (a + 0.5 / substeps) * (u1 - u0)]
-                uc = [float(v) for v in u0 + (a + 1.0 / substeps) * (u1 - u0)]
+                ua = [a + j * d for a, d in zip(u0, du)] if j else u0
+                ub = [a + (j + 0.5) * d for a, d in zip(u0, du)]
+                uc = [a + (j + 1) * d for a, d in zip(u0, du)] if j < substeps - 1 else u1
                 k1 = dynamics(x, ua)
-                k2 = dynamics([x[i] + 0.5 * h * k1[i] for i in range(n)], ub)
-                k3 = dynamics([x[i] + 0.5 * h * k2[i] for i in range(n)], ub)
-                k4 = dynamics([x[i] + h * k3[i] for i in range(n)], uc)
-                x = [x[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(n)]
+                k2 = dynamics([xi + 0.5 * h * ki for xi, ki in zip(x, k1)], ub)
+                k3 = dynamics([xi + 0.5 * h * ki for xi, ki in zip(x, k2)], ub)
+                k4 = dynamics([xi + h * ki for xi, ki in zip(x, k3)], uc)
+                x = [xi + h / 6 * (a + 2 * b + 2 * c + d)
+                     for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
         except (ArithmeticError, ValueError):
-            raise PathDiverged(float(t0)) from None
-        states[k + 1] = x
+            raise PathDiverged(t[k]) from None
         if not all(map(math.isfinite, x)):
-            raise PathDiverged(float(t0))
-    return states
+            raise PathDiverged(t[k])
+        out.append(x)
+    return np.array(out, dtype=float)

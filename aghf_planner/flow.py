@@ -520,26 +520,27 @@ def newton_polish(
     s_reached: float,
     growth: float = 10.0,
     max_iter: int | None = None,
-    on_step: Callable[[float, np.ndarray], None] | None = None,
+    on_step: Callable[[float, np.ndarray, float], None] | None = None,
 ) -> tuple[np.ndarray, int, bool]:
     """Newton's method on the discrete Euler-Lagrange equations ``grad A_h = 0``.
 
     Damped as ``(H + mu M) dX = -grad A_h``, an implicit-Euler step of the flow of length
     ``1/mu``, starting from ``mu = 1/s_reached``; ``mu`` follows the ratio of actual to predicted
     decrease of the action (a trust region), so the iterates follow the flow into the same local
-    minimum and end with Newton's quadratic convergence. From the initial curve itself (a tiny
-    ``s_reached``, a ``growth`` of the step of 2 a step) this is a pseudo-transient
-    continuation: implicit-Euler steps of the flow of growing length. Returns the curve, the
-    iterations
-    and whether it converged.
+    minimum and end with Newton's quadratic convergence. A step that fails is first halved along
+    its direction (action evaluations only) before ``mu`` grows (a factorisation each). From the
+    initial curve itself (a tiny ``s_reached``, a ``growth`` of the step of 2 a step) this is a
+    pseudo-transient continuation: implicit-Euler steps of the flow of growing length.
+    ``on_step(s, X, action)`` sees every accepted step. Returns the curve, the iterations and
+    whether it converged.
     """
     free = disc.free
     mass = np.repeat(disc.mass, disc.n)
     lu = BandedLU(disc.bandwidth)
     A = disc.action(X)
     mu = 1.0 / max(s_reached, 1e-6)
-    scale = max(1.0, float(np.max(np.abs(X))))
-    fresh = True
+    tol = options.polish_tol * max(1.0, float(np.max(np.abs(X))))
+    fresh, last = True, np.inf
     max_iter = options.polish_max_iter if max_iter is None else max_iter
     for it in range(1, max_iter + 1):
         check()
@@ -550,21 +551,57 @@ def newton_polish(
         if not np.all(np.isfinite(step)):
             mu, fresh = max(10 * mu, 1e-2), False
             continue
-        X_new = X + step.reshape(X.shape)
-        A_new = disc.action(X_new)
-        rho = _decrease_ratio(A, A_new, g @ step + 0.5 * disc.quadratic(blocks, step))
+        X_new, A_new, rho = _try_step(disc, X, A, g, step, mu * mass)
         fresh = rho > 0.1
         if fresh:
+            size = float(np.max(np.abs(X_new - X)))
             X, A = X_new, A_new
             if on_step is not None:
                 s_reached += 1.0 / mu if mu > 0 else np.inf
-                on_step(s_reached, X)
-            if np.max(np.abs(step)) < options.polish_tol * scale:
+                on_step(s_reached, X, A)
+            newton = mu < NEWTON_MU
+            if size < tol or (newton and _next_step_below(size, last, tol)):
                 return X, it, True
+            last = size if newton else np.inf
         if rho > 0.75:
-            mu = 0.0 if mu < 1e-4 else mu / growth
+            mu = 0.0 if mu < NEWTON_MU else mu / growth
         elif rho < 0.25:
             mu = max(4 * mu, 1e-2)
             if mu > 1e12:
                 return X, it, False
     return X, max_iter, False
+
+
+NEWTON_MU = 1e-4
+"""Below this damping a step is Newton's (mu then drops to 0)."""
+LINE_SEARCH_HALVINGS = 2
+"""A step whose decrease ratio is below 0.25 is halved up to this many times before the trust
+region shrinks (each halving costs one action evaluation, a shrink one factorisation)."""
+
+
+def _try_step(disc: Discretization, X: np.ndarray, A: float, g: np.ndarray, step: np.ndarray,
+              shift: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """The trial curve along ``step``, its action and decrease ratio (full step, else halved).
+
+    The predicted decrease needs ``step^T H step``, which the linear system gives for free:
+    ``(H + diag(shift)) step = -g``, so ``step^T H step = -g.step - step^T diag(shift) step``.
+    """
+    gs = float(g @ step)
+    curvature = -gs - float((shift * step) @ step)
+    alpha, best = 1.0, None
+    for _ in range(LINE_SEARCH_HALVINGS + 1):
+        X_new = X + alpha * step.reshape(X.shape)
+        A_new = disc.action(X_new)
+        rho = _decrease_ratio(A, A_new, alpha * gs + 0.5 * alpha**2 * curvature)
+        if best is None:
+            best = (X_new, A_new, rho)
+        if rho >= 0.25:
+            return X_new, A_new, rho if alpha == 1.0 else min(rho, 0.5)
+        alpha *= 0.5
+    return best
+
+
+def _next_step_below(size: float, last: float, tol: float) -> bool:
+    """Whether Newton's quadratic convergence puts the next step below ``tol``: with
+    ``e_{k+1} = C e_k^2`` and C from the last two steps, ``e_{k+1} = e_k^3 / e_{k-1}^2``."""
+    return np.isfinite(last) and size < 0.1 * last and size**3 < tol * last**2

@@ -281,8 +281,8 @@ class _Run:
         # s starts again at 0, and the recording must show one flow.
         pending = [(0.0, history[0][1], X)] if self.on_snapshot is not None else None
 
-        def on_step(s: float, X: np.ndarray) -> None:
-            history.append((s, coarse.action(X)))
+        def on_step(s: float, X: np.ndarray, action: float) -> None:
+            history.append((s, action))
             if pending is not None and len(history) % SNAPSHOT_EVERY == 0:
                 pending.append((s, history[-1][1], X))
 
