@@ -521,6 +521,7 @@ def newton_polish(
     growth: float = 10.0,
     max_iter: int | None = None,
     on_step: Callable[[float, np.ndarray, float], None] | None = None,
+    tol: float | None = None,
 ) -> tuple[np.ndarray, int, bool]:
     """Newton's method on the discrete Euler-Lagrange equations ``grad A_h = 0``.
 
@@ -531,7 +532,8 @@ def newton_polish(
     its direction (action evaluations only) before ``mu`` grows (a factorisation each). From the
     initial curve itself (a tiny ``s_reached``, a ``growth`` of the step of 2 a step) this is a
     pseudo-transient continuation: implicit-Euler steps of the flow of growing length.
-    ``on_step(s, X, action)`` sees every accepted step. Returns the curve, the iterations and
+    ``on_step(s, X, action)`` sees every accepted step; ``tol`` (relative to the curve's size)
+    is ``options.polish_tol`` unless given. Returns the curve, the iterations and
     whether it converged.
     """
     free = disc.free
@@ -539,7 +541,7 @@ def newton_polish(
     lu = BandedLU(disc.bandwidth)
     A = disc.action(X)
     mu = 1.0 / max(s_reached, 1e-6)
-    tol = options.polish_tol * max(1.0, float(np.max(np.abs(X))))
+    tol = (options.polish_tol if tol is None else tol) * max(1.0, float(np.max(np.abs(X))))
     fresh, last = True, np.inf
     max_iter = options.polish_max_iter if max_iter is None else max_iter
     for it in range(1, max_iter + 1):

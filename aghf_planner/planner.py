@@ -35,11 +35,15 @@ from .systems import complement_columns
 log = logging.getLogger(__name__)
 
 SINGULAR_CONDITION = 1e10
-PTC_FIRST_STEP = 1e-5
-PTC_GROWTH = 2.0
+PTC_FIRST_STEP = 1e-3
+PTC_GROWTH = 3.0
 PTC_MAX_ITER = 60
-"""The coarse flow: implicit-Euler steps from s = 1e-5, doubled while the action falls as
-predicted, for at most 60 steps (the parking flow settles in about 40)."""
+PTC_TOL = 1e-5
+"""The coarse flow: implicit-Euler steps from s = 1e-3, tripled while the action falls as
+predicted, for at most 60 steps (the parking flow settles in about 25), until a step moves the
+curve by less than 1e-5 of its size: the fine grid's Newton finishes (steps from 1e-2 pick
+another basin for some problems of the problem set; 1e-5 ... 1e-3 and growth 2 ... 3 all
+reach the flow's plan)."""
 SNAPSHOT_EVERY = 2
 CONSTRAINT_STAGES = 8
 """At most this many raises of the obstacle, bound or dynamics weights (constraints.py)."""
@@ -288,7 +292,7 @@ class _Run:
 
         try:
             X, its, converged = newton_polish(coarse, X, settings, self.check, PTC_FIRST_STEP,
-                                              PTC_GROWTH, PTC_MAX_ITER, on_step)
+                                              PTC_GROWTH, PTC_MAX_ITER, on_step, PTC_TOL)
             if not converged:
                 return None
             _, X = refine_grid(coarse, X, disc.N, lambda n: fixed_mask(problem, model, n))
