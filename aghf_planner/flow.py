@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgbtrf, dgbtrs
+from scipy.linalg.lapack import dgbtrf, dgbtrs, dpbtrf, dpbtrs
 
 from .model import FlowModel
 from .obstacles import LagrangianTerm
@@ -91,32 +91,33 @@ class Discretization:
         mass[:-1] += self.dt / 2
         mass[1:] += self.dt / 2
         self.mass = mass
-        self._pattern = self._block_pattern()
+        # (x_k, x_{k+1}) -> (midpoint, slope), scaled by sqrt(dt_k): an interval's Hessian of
+        # dt_k L is B_k^T (d2L/dz2) B_k
+        n, eye, dt = self.n, np.eye(self.n), self.dt[:, None, None]
+        B = np.empty((self.N - 1, 2 * n, 2 * n))
+        B[:, :n, :n] = B[:, :n, n:] = 0.5 * eye
+        B[:, n:, :n], B[:, n:, n:] = -eye / dt, eye / dt
+        self._to_z = B * np.sqrt(dt)
+        self._to_z_T = self._to_z.transpose(0, 2, 1).copy()
+        self._pattern = self._pair_pattern()
         self._banded_index = self._banded_pattern()
 
-    def _block_pattern(self) -> tuple[np.ndarray, np.ndarray]:
-        """Row and column indices of the block-tridiagonal Hessian, in assembly order."""
-        n, K = self.n, self.N - 1
-        rows, cols = [], []
-        ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
-        for a, b in ((0, 0), (0, 1), (1, 0), (1, 1)):
-            base_r = (np.arange(K) + a)[:, None, None] * n
-            base_c = (np.arange(K) + b)[:, None, None] * n
-            rows.append((base_r + ii).ravel())
-            cols.append((base_c + jj).ravel())
-        return np.concatenate(rows), np.concatenate(cols)
+    def _pair_pattern(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column indices of every interval's (2n, 2n) Hessian block, in its order."""
+        n2, K = 2 * self.n, self.N - 1
+        ii, jj = np.meshgrid(np.arange(n2), np.arange(n2), indexing='ij')
+        base = np.arange(K)[:, None, None] * self.n
+        return (base + ii).ravel(), (base + jj).ravel()
 
     def _banded_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rows, columns and free-free mask of node blocks, then upper, then lower blocks."""
-        n, N = self.n, self.N
-        ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
-        node = np.arange(N)[:, None, None] * n
-        below = np.arange(N - 1)[:, None, None] * n
-        rows = np.concatenate(
-            [(node + ii).ravel(), (below + ii).ravel(), (below + n + ii).ravel()])
-        cols = np.concatenate(
-            [(node + jj).ravel(), (below + n + jj).ravel(), (below + jj).ravel()])
-        return rows, cols, self.free[rows] & self.free[cols]
+        """Flat positions in gbtrf storage of the even and the odd intervals' blocks (each set
+        without repeats, so each is one scatter), and the free-free mask of the entries."""
+        rows, cols = self._pattern
+        bw, size = self.bandwidth, self.N * self.n
+        flat = (2 * bw + rows - cols) * size + cols
+        keep = (self.free[rows] & self.free[cols]).astype(float)
+        even = (np.arange(self.N - 1) % 2 == 0).repeat((2 * self.n) ** 2)
+        return flat, keep, even
 
     def copy(self) -> Discretization:
         """A copy whose weights and multipliers can change without touching this one."""
@@ -158,8 +159,9 @@ class Discretization:
     def gradient(self, X: np.ndarray, with_hessian: bool = False):
         """``grad A_h`` as an (N, n) array; with the Hessian's blocks when asked.
 
-        The blocks, shape (2, 2, N-1, n, n), are ``d^2 A_h / dx_{k+a} dx_{k+b}`` for each
-        interval k: the Hessian is block tridiagonal.
+        The blocks, shape (N-1, 2n, 2n), are the Hessians of each interval's term of ``A_h`` in
+        ``(x_k, x_{k+1})``: overlapping on the diagonal, they add up to the block-tridiagonal
+        Hessian.
         """
         xb, v = self.midpoints(X)
         n = self.n
@@ -177,22 +179,11 @@ class Discretization:
         if not with_hessian:
             return g
         HL = 2 * (np.matmul(J.transpose(0, 2, 1) * self.d, J)
-                  + np.einsum('ki,kiab->kab', dw, S))
+                  + np.matmul(dw[:, None, :], S.reshape(len(dw), n, -1)).reshape(
+                      len(dw), 2 * n, 2 * n))
         for _, Hz in extra:
             HL = HL + Hz
-        Hxx, Hxv = HL[:, :n, :n], HL[:, :n, n:]
-        Hvx, Hvv = HL[:, n:, :n], HL[:, n:, n:]
-        dt = self.dt[:, None, None]
-        sym = 0.25 * dt * Hxx
-        cross = 0.5 * (Hxv + Hvx)
-        anti = 0.5 * (Hxv - Hvx)
-        vv = Hvv / dt
-        blocks = np.empty((2, 2, self.N - 1, n, n))
-        blocks[0, 0] = sym - cross + vv
-        blocks[1, 1] = sym + cross + vv
-        blocks[0, 1] = sym + anti - vv
-        blocks[1, 0] = sym - anti - vv
-        return g, blocks
+        return g, np.matmul(self._to_z_T, np.matmul(HL, self._to_z))
 
     def row_scaling(self, X: np.ndarray, form: FlowForm) -> np.ndarray:
         """The flow's ``P M^{-1}`` per node, (N, n, n), with the rows of held entries zeroed.
@@ -222,41 +213,27 @@ class Discretization:
     def sparse(self, blocks: np.ndarray, R: np.ndarray | None = None):
         """The block-tridiagonal matrix ``R H`` as CSC (R block diagonal, per node)."""
         if R is not None:
-            blocks = np.stack([
-                np.matmul(R[:-1], blocks[0]), np.matmul(R[1:], blocks[1])
-            ])
-        data = np.concatenate([blocks[a, b].ravel() for a, b in ((0, 0), (0, 1), (1, 0), (1, 1))])
+            n = self.n
+            blocks = np.concatenate([np.matmul(R[:-1], blocks[:, :n]),
+                                     np.matmul(R[1:], blocks[:, n:])], axis=1)
         size = self.N * self.n
         from scipy.sparse import csc_matrix  # only scipy's flow takes a sparse Jacobian
 
-        return csc_matrix((data, self._pattern), shape=(size, size))
+        return csc_matrix((blocks.ravel(), self._pattern), shape=(size, size))
 
     def banded(self, blocks: np.ndarray, shift: np.ndarray) -> np.ndarray:
         """``H + diag(shift)`` restricted to the free entries, in LAPACK banded storage.
 
         Rows and columns of held entries become identity rows, so the solution keeps them.
         """
-        n, N, bw = self.n, self.N, self.bandwidth
-        diag = np.zeros((N, n, n))
-        diag[:-1] += blocks[0, 0]
-        diag[1:] += blocks[1, 1]
-        values = np.concatenate([diag.ravel(), blocks[0, 1].ravel(), blocks[1, 0].ravel()])
-        rows, cols, keep = self._banded_index
-        ab = np.zeros((3 * bw + 1, N * n))
-        ab[2 * bw + rows - cols, cols] = np.where(keep, values, 0.0)
-        ab[2 * bw] += np.where(self.free, shift, 1.0)
+        flat, keep, even = self._banded_index
+        values = blocks.ravel() * keep
+        ab = np.zeros((3 * self.bandwidth + 1, self.N * self.n))
+        out = ab.ravel()
+        out[flat[even]] = values[even]
+        out[flat[~even]] += values[~even]
+        ab[2 * self.bandwidth] += np.where(self.free, shift, 1.0)
         return ab
-
-    def quadratic(self, blocks: np.ndarray, step: np.ndarray) -> float:
-        """``step^T H step`` from the Hessian's blocks, without assembling H."""
-        d = step.reshape(self.N, self.n)
-        a, b = d[:-1], d[1:]
-        return float(
-            np.einsum('ki,kij,kj->', a, blocks[0, 0], a)
-            + np.einsum('ki,kij,kj->', a, blocks[0, 1], b)
-            + np.einsum('ki,kij,kj->', b, blocks[1, 0], a)
-            + np.einsum('ki,kij,kj->', b, blocks[1, 1], b)
-        )
 
     @property
     def bandwidth(self) -> int:
@@ -276,7 +253,8 @@ def install_banded_lu(solver, banded: BandedLU) -> bool:
 
 
 class BandedLU:
-    """LU factorisation of banded matrices by LAPACK's gbtrf/gbtrs.
+    """LU factorisation of banded matrices by LAPACK's gbtrf/gbtrs (Cholesky when symmetric
+    positive definite).
 
     Cheaper than SuperLU for the narrow block-tridiagonal systems here; installed into
     scipy's BDF (whose sparse path would call splu) and used by the Newton polish.
@@ -302,9 +280,21 @@ class BandedLU:
         ab[2 * k + coo.row - coo.col, coo.col] = coo.data
         return self.factor_banded(ab)
 
+    def factor_symmetric(self, ab: np.ndarray):
+        """Factor a symmetric matrix in gbtrf storage: Cholesky (pbtrf, on the lower band, a
+        quarter of LU's work) when it is positive definite, else LU."""
+        chol, info = dpbtrf(ab[2 * self.k:], lower=1)
+        if info == 0:
+            self.factorisations += 1
+            return chol, None
+        return self.factor_banded(ab)
+
     def solve(self, factors, b: np.ndarray) -> np.ndarray:
-        """Solve with the factors of :meth:`factor`."""
+        """Solve with the factors of :meth:`factor`, :meth:`factor_banded` or
+        :meth:`factor_symmetric`."""
         lu, piv = factors
+        if piv is None:
+            return dpbtrs(lu, b, lower=1)[0]
         x, info = dgbtrs(lu, self.k, self.k, b, piv)
         return x
 
@@ -549,7 +539,7 @@ def newton_polish(
         if fresh:  # a rejected step leaves X, so its gradient and Hessian, as they were
             g, blocks = disc.gradient(X, with_hessian=True)
             g = g.ravel() * free
-        step = -lu.solve(lu.factor_banded(disc.banded(blocks, mu * mass)), g)
+        step = -lu.solve(lu.factor_symmetric(disc.banded(blocks, mu * mass)), g)
         if not np.all(np.isfinite(step)):
             mu, fresh = max(10 * mu, 1e-2), False
             continue

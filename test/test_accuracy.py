@@ -7,6 +7,8 @@ recomputed here with scipy's solve_ivp from the returned controls.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -19,6 +21,7 @@ from aghf_planner.stages import refine_grid
 from aghf_planner.sweep import sweep_terminal_time
 from aghf_planner.systems import complement_columns
 
+PROBLEMS = Path(__file__).parent / 'data' / 'problems'
 PARKING_T, PARKING_E = 1.406996, 21.160663  # the local optimum (PMP shooting)
 
 
@@ -52,8 +55,16 @@ def test_parking_reaches_the_papers_optimum_from_any_guess(guess):
 
 
 def test_a_runaway_guess_is_restarted_and_says_so():
-    r = ap.plan({**ap.EXAMPLES['parallel_parking'], 'terminal_time': 10.0})
-    assert 'ran away' in r.message and 'restarted from terminal_time 5' in r.message
+    # From the paper's T_g = 10 the flow alone (no coarse grid) runs away to ever wider loops;
+    # the coarse grid's implicit-Euler steps reach the local optimum from it directly.
+    flow_alone = ap.plan({**ap.EXAMPLES['parallel_parking'], 'terminal_time': 10.0},
+                         coarse_grid_points=0)
+    assert 'ran away' in flow_alone.message
+    assert 'restarted from terminal_time 5' in flow_alone.message
+    direct = ap.plan({**ap.EXAMPLES['parallel_parking'], 'terminal_time': 10.0})
+    assert direct.success and 'ran away' not in direct.message
+    for r in (flow_alone, direct):
+        assert r.terminal_time == pytest.approx(PARKING_T, rel=1e-3)
 
 
 def test_a_free_time_problem_without_a_minimum_fails_clearly():
@@ -132,14 +143,16 @@ def test_a_failed_sweep_point_is_marked_and_the_walk_goes_on():
     assert [p.success for p in points] == [False, True, True]  # T = 1 is infeasible
 
 
-@pytest.mark.parametrize('guess', [2.0, 6.0])
-def test_the_snapshots_show_one_flow_whichever_path_settles(guess):
-    # From T_g = 6 the coarse attempt does not settle and scipy's flow takes over: the
-    # snapshots the coarse attempt made are dropped, so s never goes back.
+@pytest.mark.parametrize('problem, coarse_settles', [
+    ({**ap.EXAMPLES['parallel_parking'], 'terminal_time': 2.0}, True),
+    (PROBLEMS / 'cartpole_swing.yaml', False)], ids=['parking', 'cartpole swing'])
+def test_the_snapshots_show_one_flow_whichever_path_settles(problem, coarse_settles):
+    # For the cart-pole swing the coarse attempt does not settle and scipy's flow takes over:
+    # the snapshots the coarse attempt made are dropped, so s never goes back.
     snaps = []
-    r = ap.plan({**ap.EXAMPLES['parallel_parking'], 'terminal_time': guess},
-                on_snapshot=snaps.append)
+    r = ap.plan(problem, on_snapshot=snaps.append, timeout=60)
     assert r.success, r.message
+    assert ('on 13 nodes' in r.message) is coarse_settles
     flow = [snap for snap in snaps if snap.stage == 0]
     assert flow[0].s == 0.0 and [snap.s for snap in flow] == sorted(snap.s for snap in flow)
     assert [snap.s for snap in flow].count(0.0) == 1

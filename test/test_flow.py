@@ -62,10 +62,13 @@ def test_hessian_matches_finite_differences(name, ftt):
     assert np.allclose(H, H.T, atol=1e-9 * np.max(np.abs(H)))
 
 
-def test_banded_solve_matches_dense():
+@pytest.mark.parametrize('factor, damping, definite', [
+    ('factor_banded', 3.0, None), ('factor_symmetric', 1e4, True),
+    ('factor_symmetric', -1e4, False)])
+def test_banded_solve_matches_dense(factor, damping, definite):
     disc, X = discretization('unicycle', True)
     _, blocks = disc.gradient(X, with_hessian=True)
-    shift = np.repeat(disc.mass, disc.n) * 3.0
+    shift = np.repeat(disc.mass, disc.n) * damping
     ab = disc.banded(blocks, shift)
     H = disc.sparse(blocks).toarray() + np.diag(shift)
     free = disc.free
@@ -75,14 +78,11 @@ def test_banded_solve_matches_dense():
     K[~free, ~free] = 1
     b = np.random.default_rng(1).standard_normal(X.size) * free
     lu = BandedLU(disc.bandwidth)
-    assert np.allclose(lu.solve(lu.factor_banded(ab), b), np.linalg.solve(K, b))
-
-
-def test_quadratic_form_matches_the_assembled_hessian():
-    disc, X = discretization('kinematic_car', False)
-    _, blocks = disc.gradient(X, with_hessian=True)
-    d = np.random.default_rng(2).standard_normal(X.size)
-    assert disc.quadratic(blocks, d) == pytest.approx(d @ disc.sparse(blocks) @ d, rel=1e-10)
+    factors = getattr(lu, factor)(ab)
+    if definite is not None:  # the symmetric factorisation is Cholesky's (no pivots) exactly
+        assert bool(np.all(np.linalg.eigvalsh(K) > 0)) is definite  # when K is definite
+        assert (factors[1] is None) is definite
+    assert np.allclose(lu.solve(factors, b), np.linalg.solve(K, b))
 
 
 @pytest.mark.parametrize('form', list(FlowForm))
