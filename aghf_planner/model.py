@@ -101,7 +101,8 @@ class FlowModel:
     terminal time these are ``a * u``). ``drift`` and ``fbar_terms`` are ``h``, ``F_bar`` and their
     first and second derivatives in x (the derivative index last), compiled; ``closed_form``, when
     ``F_bar`` is simple enough to invert symbolically, is ``w``, ``(w, dw/dz)`` and ``d2w/dz2``
-    compiled from that inverse (faster per call than the numeric path).
+    compiled from that inverse (faster per call than the numeric path; the last holds w and dw/dz
+    too, so that the Hessian needs one call).
     """
 
     system: System
@@ -165,9 +166,13 @@ class FlowModel:
         cols = tuple(x.T)
         N, n = len(x), self.n
         if self.closed_form is not None:
-            wJ = self.closed_form[1](*cols, *v.T)
-            S = self.closed_form[2](*cols, *v.T) if order >= 2 else None
-            return wJ[:, :n], wJ[:, n:].reshape(N, n, 2 * n), S
+            if order < 2:
+                wJ = self.closed_form[1](*cols, *v.T)
+                return wJ[:, :n], wJ[:, n:].reshape(N, n, 2 * n), None
+            wJS = self.closed_form[2](*cols, *v.T)
+            first = n * (1 + 2 * n)
+            return (wJS[:, :n], wJS[:, n:first].reshape(N, n, 2 * n),
+                    wJS[:, first:].reshape(N, n, 2 * n, 2 * n))
         h, dh, d2h = self.drift
         F, dF, d2F = self.fbar_terms
         Finv = np.linalg.inv(F(*cols))
@@ -385,10 +390,12 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     w = fbar.LUsolve(sympy.eye(dim)) * (sympy.Matrix(v) - h)
     jac = w.jacobian(z)
     hess = [jac[i, :].jacobian(z) for i in range(dim)]
+    first = list(w) + list(jac)
     return (
         ArrayFunction(list(w), (dim,), z),
-        ArrayFunction(list(w) + list(jac), (dim * (1 + 2 * dim),), z),
-        ArrayFunction([e for H in hess for e in H], (dim, 2 * dim, 2 * dim), z),
+        ArrayFunction(first, (len(first),), z),
+        # w, dw/dz and d2w/dz2 in one function: one call, their common subexpressions once
+        ArrayFunction(first + [e for H in hess for e in H], (len(first) + 4 * dim**3,), z),
     )
 
 
