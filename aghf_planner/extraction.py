@@ -10,7 +10,7 @@ exactly that interpolant (RK4 with a few substeps per interval), from the curve'
 
 from __future__ import annotations
 
-import math
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,32 +112,57 @@ def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndar
                    substeps: int = 1) -> np.ndarray:
     """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes.
 
-    ``dynamics`` is scalar (math-module) code, called on lists, and the loop is on lists too:
-    for one path of a few states that is several times faster than numpy's small arrays. A
-    value outside its domain (log of a negative, 1/0), an overflow or a non-finite state raise
-    :class:`PathDiverged` naming the time, instead of a math error.
+    ``dynamics`` is scalar (math-module) code, called on lists; each interval is one call of
+    straight-line code for the system's sizes (:func:`_rk4_interval`): for one path of a few
+    states that is several times faster than numpy's small arrays. A value outside its domain
+    (log of a negative, 1/0), an overflow or a non-finite state raise :class:`PathDiverged`
+    naming the time, instead of a math error.
     """
     t, U = time.tolist(), controls.tolist()
     x = [float(v) for v in x0]
+    interval = _rk4_interval(len(x), controls.shape[1])
     out = [x]
-    for k in range(len(t) - 1):
-        h = (t[k + 1] - t[k]) / substeps
-        u0, u1 = U[k], U[k + 1]
-        du = [(b - a) / substeps for a, b in zip(u0, u1)]
-        try:
-            for j in range(substeps):
-                ua = [a + j * d for a, d in zip(u0, du)] if j else u0
-                ub = [a + (j + 0.5) * d for a, d in zip(u0, du)]
-                uc = [a + (j + 1) * d for a, d in zip(u0, du)] if j < substeps - 1 else u1
-                k1 = dynamics(x, ua)
-                k2 = dynamics([xi + 0.5 * h * ki for xi, ki in zip(x, k1)], ub)
-                k3 = dynamics([xi + 0.5 * h * ki for xi, ki in zip(x, k2)], ub)
-                k4 = dynamics([xi + h * ki for xi, ki in zip(x, k3)], uc)
-                x = [xi + h / 6 * (a + 2 * b + 2 * c + d)
-                     for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
-        except (ArithmeticError, ValueError):
-            raise PathDiverged(t[k]) from None
-        if not all(map(math.isfinite, x)):
-            raise PathDiverged(t[k])
-        out.append(x)
-    return np.array(out, dtype=float)
+    try:
+        for k in range(len(t) - 1):
+            x = interval(dynamics, *x, *U[k], *U[k + 1], (t[k + 1] - t[k]) / substeps, substeps)
+            out.append(x)
+    except (ArithmeticError, ValueError):
+        pass  # out ends at the step that failed
+    states = np.array(out, dtype=float)
+    finite = np.isfinite(states).all(axis=1)
+    if len(states) < len(t) or not finite.all():
+        bad = len(states) if finite.all() else int(np.argmin(finite))  # the first bad node
+        raise PathDiverged(t[max(bad - 1, 0)])
+    return states
+
+
+@functools.lru_cache(maxsize=None)
+def _rk4_interval(n: int, m: int):
+    """RK4 over one interval in ``substeps`` steps, the control linear in time, as straight-line
+    code for ``n`` states and ``m`` controls: ``(dynamics, *x, *u0, *u1, h, substeps) -> x``.
+
+    The source is made from the two sizes alone (no name or expression of a system is in it).
+    """
+    def names(prefix: str, count: int) -> str:
+        return ', '.join(f'{prefix}{i}' for i in range(count))
+
+    def shifted(by: str, k: str) -> str:
+        return ', '.join(f'x{i} + {by} * {k}{i}' for i in range(n))
+
+    X = names('x', n)
+    lines = [
+        f'def interval(f, {X}, {names("a", m)}, {names("b", m)}, h, s):',
+        *(f'    d{j} = (b{j} - a{j}) / s' for j in range(m)),
+        '    for j in range(s):',
+        *(f'        p{j} = a{j} + j * d{j}; q{j} = p{j} + 0.5 * d{j}; r{j} = p{j} + d{j}'
+          for j in range(m)),
+        f'        [{names("k", n)}] = f([{X}], [{names("p", m)}])',
+        f'        [{names("l", n)}] = f([{shifted("0.5 * h", "k")}], [{names("q", m)}])',
+        f'        [{names("m", n)}] = f([{shifted("0.5 * h", "l")}], [{names("q", m)}])',
+        f'        [{names("n", n)}] = f([{shifted("h", "m")}], [{names("r", m)}])',
+        *(f'        x{i} = x{i} + h / 6 * (k{i} + 2 * l{i} + 2 * m{i} + n{i})' for i in range(n)),
+        f'    return [{X}]',
+    ]
+    namespace: dict = {}
+    exec(compile('\n'.join(lines), f'<rk4 interval n={n} m={m}>', 'exec'), namespace)
+    return namespace['interval']
