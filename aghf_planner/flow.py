@@ -14,6 +14,7 @@ which the optional Newton polish solves to machine precision from the flowed cur
 from __future__ import annotations
 
 import copy
+import functools
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -68,6 +69,39 @@ class _Stop(Exception):
         self.message = message
 
 
+@functools.lru_cache(maxsize=16)
+def _to_midpoint_and_slope(dt_bytes: bytes, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per interval, ``sqrt(dt_k) B_k`` with ``B_k: (x_k, x_{k+1}) -> (midpoint, slope)``, and
+    its transpose: an interval's Hessian of ``dt_k L`` is ``B_k^T (d2L/dz2) B_k dt_k``."""
+    dt = np.frombuffer(dt_bytes)[:, None, None]
+    eye = np.eye(n)
+    B = np.empty((len(dt), 2 * n, 2 * n))
+    B[:, :n, :n] = B[:, :n, n:] = 0.5 * eye
+    B[:, n:, :n], B[:, n:, n:] = -eye / dt, eye / dt
+    B *= np.sqrt(dt)
+    return _frozen(B), _frozen(B.transpose(0, 2, 1).copy())
+
+
+@functools.lru_cache(maxsize=16)
+def _pair_pattern(N: int, n: int) -> tuple[np.ndarray, ...]:
+    """Row and column of every entry of the intervals' (2n, 2n) Hessian blocks, in their order;
+    their flat positions in gbtrf storage, and which belong to even intervals (the even and the
+    odd intervals' blocks do not overlap, so each parity is one scatter)."""
+    n2, K, bw = 2 * n, N - 1, 2 * n - 1
+    ii, jj = np.meshgrid(np.arange(n2), np.arange(n2), indexing='ij')
+    base = np.arange(K)[:, None, None] * n
+    rows, cols = (base + ii).ravel(), (base + jj).ravel()
+    flat = (2 * bw + rows - cols) * (N * n) + cols
+    even = (np.arange(K) % 2 == 0).repeat(n2 * n2)
+    return tuple(_frozen(a) for a in (rows, cols, flat, even))
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only: the cached patterns are shared by every discretisation."""
+    a.flags.writeable = False
+    return a
+
+
 class Discretization:
     """The discrete action ``A_h`` on a fixed grid, with its gradient and sparse Hessian."""
 
@@ -91,33 +125,10 @@ class Discretization:
         mass[:-1] += self.dt / 2
         mass[1:] += self.dt / 2
         self.mass = mass
-        # (x_k, x_{k+1}) -> (midpoint, slope), scaled by sqrt(dt_k): an interval's Hessian of
-        # dt_k L is B_k^T (d2L/dz2) B_k
-        n, eye, dt = self.n, np.eye(self.n), self.dt[:, None, None]
-        B = np.empty((self.N - 1, 2 * n, 2 * n))
-        B[:, :n, :n] = B[:, :n, n:] = 0.5 * eye
-        B[:, n:, :n], B[:, n:, n:] = -eye / dt, eye / dt
-        self._to_z = B * np.sqrt(dt)
-        self._to_z_T = self._to_z.transpose(0, 2, 1).copy()
-        self._pattern = self._pair_pattern()
-        self._banded_index = self._banded_pattern()
-
-    def _pair_pattern(self) -> tuple[np.ndarray, np.ndarray]:
-        """Row and column indices of every interval's (2n, 2n) Hessian block, in its order."""
-        n2, K = 2 * self.n, self.N - 1
-        ii, jj = np.meshgrid(np.arange(n2), np.arange(n2), indexing='ij')
-        base = np.arange(K)[:, None, None] * self.n
-        return (base + ii).ravel(), (base + jj).ravel()
-
-    def _banded_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Flat positions in gbtrf storage of the even and the odd intervals' blocks (each set
-        without repeats, so each is one scatter), and the free-free mask of the entries."""
-        rows, cols = self._pattern
-        bw, size = self.bandwidth, self.N * self.n
-        flat = (2 * bw + rows - cols) * size + cols
-        keep = (self.free[rows] & self.free[cols]).astype(float)
-        even = (np.arange(self.N - 1) % 2 == 0).repeat((2 * self.n) ** 2)
-        return flat, keep, even
+        self._to_z, self._to_z_T = _to_midpoint_and_slope(self.dt.tobytes(), self.n)
+        rows, cols, flat, even = _pair_pattern(self.N, self.n)
+        self._pattern = rows, cols
+        self._banded_index = flat, (self.free[rows] & self.free[cols]).astype(float), even
 
     def copy(self) -> Discretization:
         """A copy whose weights and multipliers can change without touching this one."""

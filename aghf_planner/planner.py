@@ -26,7 +26,6 @@ from .stages import (
     Tightened,
     endpoint_error,
     penalty_of,
-    refine_grid,
     resampled,
     tighten,
 )
@@ -295,7 +294,7 @@ class _Run:
                                               PTC_GROWTH, PTC_MAX_ITER, on_step, PTC_TOL)
             if not converged:
                 return None
-            _, X = refine_grid(coarse, X, disc.N, lambda n: fixed_mask(problem, model, n))
+            X = resampled(X, grid, disc.grid)  # the same ends: the grids share them
             X, its_fine, converged = newton_polish(disc, X, settings, self.check, 1e6)
         except _Stopped as stop:
             self.snapshots_on(disc, pending)
