@@ -52,6 +52,8 @@ class ArrayFunction:
 
         flat = [codegen.almost_everywhere(e) for e in expressions]
         nonzero = [(i, e) for i, e in enumerate(flat) if e != 0]
+        # the entries that vary first, the constants last: a call stacks the first at once
+        nonzero.sort(key=lambda item: not getattr(item[1], 'free_symbols', ()))
         self._setup(shape, [i for i, _ in nonzero],
                     _lambdify(args, [e for _, e in nonzero], 'numpy') if nonzero else None)
 
@@ -61,6 +63,7 @@ class ArrayFunction:
         self._index = index
         self.nonzero = bool(index)
         self._fn = fn
+        self._varying: int | None = None  # how many leading values are arrays (first call)
 
     def record(self) -> dict[str, Any]:
         """The compiled function as data (JSON-able), for the disk cache."""
@@ -87,9 +90,28 @@ class ArrayFunction:
         out = np.zeros((count, self.size))
         if self._fn is not None:
             values = self._fn(*columns)
-            for i, value in zip(self._index, values):
-                out[:, i] = value
+            if self._varying is None:
+                self._varying = _leading_arrays(values)
+                self._columns = (np.array(self._index[: self._varying], dtype=np.intp),
+                                 np.array(self._index[self._varying:], dtype=np.intp))
+            k = self._varying
+            if k >= 0:
+                varying, constant = self._columns
+                if k:
+                    out[:, varying] = np.array(values[:k]).T
+                if len(constant):
+                    out[:, constant] = values[k:]
+            else:
+                for i, value in zip(self._index, values):
+                    out[:, i] = value
         return out.reshape((count, *self.shape))
+
+
+def _leading_arrays(values: Sequence[Any]) -> int:
+    """How many of ``values`` are arrays, when those come first and numbers after (-1 else)."""
+    arrays = [np.ndim(v) > 0 for v in values]
+    k = arrays.index(False) if False in arrays else len(arrays)
+    return k if not any(arrays[k:]) else -1
 
 
 @dataclass(frozen=True)
