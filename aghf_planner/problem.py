@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .errors import LimitExceededError, ProblemError, finite_float, shown, shown_list
+from .limits import Limits, check_sizes
 from .obstacles import Obstacles, bounds_from_spec, obstacles_from_spec
 from .settings import MAX_PATH_STEPS, RENAMED, SETTING_BOUNDS, SolverSettings
 from .systems import System, get_system
@@ -27,19 +28,6 @@ PROBLEM_KEYS = frozenset({
     'obstacles', 'control_bounds',
 })
 MAX_FILE_BYTES = 1_000_000
-MAX_NAME_LENGTH = 256
-"""A problem's and a system's name: recorded and echoed, and never long."""
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Resource limits a request must respect (the node sets them from its parameters)."""
-
-    max_grid_points: int = 5000
-    max_dimension: int = 64
-    max_s_max: float = 1e6
-    max_terminal_time: float = 1e6
-    max_penalty: float = 1e12
 
 
 @dataclass(frozen=True)
@@ -119,16 +107,12 @@ EXAMPLES: dict[str, dict[str, Any]] = {
 }
 
 
-def _finite(value: Any, where: str) -> float:
-    return finite_float(value, where, ProblemError)
-
-
 def _vector(value: Any, length: int, where: str) -> tuple[float, ...]:
     if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (Sequence, np.ndarray)):
         raise ProblemError(f'{where}: expected a list of {length} numbers')
     if len(value) != length:
         raise ProblemError(f'{where}: expected {length} numbers, got {len(value)}')
-    return tuple(_finite(v, f'{where}[{i}]') for i, v in enumerate(value))
+    return tuple(finite_float(v, f'{where}[{i}]', ProblemError) for i, v in enumerate(value))
 
 
 def _mask(value: Any, length: int, where: str) -> tuple[bool, ...]:
@@ -147,7 +131,7 @@ def _mask(value: Any, length: int, where: str) -> tuple[bool, ...]:
 
 
 def _positive(value: Any, where: str, upper: float = math.inf) -> float:
-    out = _finite(value, where)
+    out = finite_float(value, where, ProblemError)
     if out <= 0:
         raise ProblemError(f'{where}: must be positive, got {out:g}')
     if out > upper:
@@ -171,7 +155,7 @@ def _setting(key: str, value: Any, default: Any) -> Any:
         if not (integral or (isinstance(value, float) and value.is_integer())):
             raise ProblemError(f'{where}: expected a whole number, got {shown(value)}')
     else:
-        value = _finite(value, where)
+        value = finite_float(value, where, ProblemError)
     if value > bound.high:
         raise LimitExceededError(f'{where}: {shown(value)} is over the limit {bound.high:g}')
     if value < bound.low or (bound.open_low and value == bound.low):
@@ -225,7 +209,8 @@ def _initial_curve(value: Any, n: int) -> InitialCurve | None:
         raise ProblemError('initial_curve.times: expected a list of numbers')
     if len(times) < 2:
         raise ProblemError('initial_curve.times: expected at least 2 times')
-    t = np.array([_finite(v, f'initial_curve.times[{i}]') for i, v in enumerate(times)])
+    t = np.array([finite_float(v, f'initial_curve.times[{i}]', ProblemError)
+                  for i, v in enumerate(times)])
     if np.any(np.diff(t) <= 0):
         raise ProblemError('initial_curve.times: must be strictly increasing')
     states = value['states']
@@ -250,15 +235,13 @@ def problem_from_mapping(data: Any, limits: Limits = Limits()) -> Problem:
             raise ProblemError(f'problem: missing key {key!r}')
     spec = data['system']
     system_name = spec.get('name', '') if isinstance(spec, Mapping) else spec
-    for where, value in (('name', data.get('name', '')), ('system.name', system_name)):
-        if isinstance(value, str) and len(value) > MAX_NAME_LENGTH:
-            raise LimitExceededError(f'{where}: {len(value)} characters is over the limit '
-                                     f'{MAX_NAME_LENGTH}')
-    system = get_system(spec)
-    if system.n > limits.max_dimension:
-        raise LimitExceededError(
-            f'system.states: {system.n} states is over the limit {limits.max_dimension}'
-        )
+    names = {'name': data.get('name', ''), 'system.name': system_name}
+    check_sizes({k: v for k, v in names.items() if isinstance(v, str)}, limits)
+    # The limits first (the states are counted before any expression is parsed): a problem
+    # over one is refused at no cost, whatever its other faults.
+    solver = _solver(data.get('solver'), limits)
+    terminal_time = _positive(data['terminal_time'], 'terminal_time', limits.max_terminal_time)
+    system = get_system(spec, limits.max_dimension)
     n = system.n
     ftt = data.get('free_terminal_time', False)
     if not isinstance(ftt, bool):
@@ -279,10 +262,9 @@ def problem_from_mapping(data: Any, limits: Limits = Limits()) -> Problem:
         start_free=_mask(data.get('start_free'), n, 'start_free'),
         goal_free=_mask(data.get('goal_free'), n, 'goal_free'),
         free_terminal_time=ftt,
-        terminal_time=_positive(data['terminal_time'], 'terminal_time',
-                                limits.max_terminal_time),
+        terminal_time=terminal_time,
         initial_scale=scale,
-        solver=_solver(data.get('solver'), limits),
+        solver=solver,
         initial_curve=_initial_curve(data.get('initial_curve'), n),
         name=name,
         obstacles=obstacles_from_spec(data.get('obstacles'), tuple(system.pose_map())),

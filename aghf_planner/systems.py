@@ -22,7 +22,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import model_cache
-from .errors import SystemDefinitionError, UnknownSystemError, finite_float, shown, shown_list
+from .errors import (
+    LimitExceededError,
+    SystemDefinitionError,
+    UnknownSystemError,
+    finite_float,
+    shown,
+    shown_list,
+)
 
 if TYPE_CHECKING:  # sympy is imported only to parse or derive, never for a known system
     import sympy
@@ -32,6 +39,8 @@ SYSTEM_KEYS = frozenset(
 )
 POSE_KEYS = ('x', 'y', 'z', 'yaw')
 MAX_DIMENSION = 64
+"""The most states a system may have; ``Limits.max_dimension`` (the node's parameter) may say
+fewer, never more. Checked before any expression is parsed."""
 
 
 @dataclass(frozen=True)
@@ -152,8 +161,10 @@ def _matrix(value: Any, rows: int, cols: int, key: str, where: str) -> list[list
     return out
 
 
-def system_from_mapping(definition: Mapping[str, Any], where: str = 'system') -> System:
-    """Build a :class:`System` from a YAML-style mapping, parsing expressions safely."""
+def system_from_mapping(definition: Mapping[str, Any], where: str = 'system',
+                        max_dimension: int = MAX_DIMENSION) -> System:
+    """Build a :class:`System` from a YAML-style mapping, parsing expressions safely; more
+    than ``max_dimension`` states (or :data:`MAX_DIMENSION`) is a :class:`LimitExceededError`."""
     if not isinstance(definition, Mapping):
         raise SystemDefinitionError(f'{where}: expected a mapping or a built-in name')
     unknown = set(definition) - SYSTEM_KEYS
@@ -179,11 +190,13 @@ def system_from_mapping(definition: Mapping[str, Any], where: str = 'system') ->
     for key in ('states', 'controls', 'drift', 'inputs'):
         if key not in base:
             raise SystemDefinitionError(f'{where}: missing key {key!r}')
+    limit = min(max_dimension, MAX_DIMENSION)
+    if isinstance(base['states'], (list, tuple)) and len(base['states']) > limit:
+        raise LimitExceededError(
+            f'{where}.states: {len(base["states"])} states is over the limit {limit}')
     states = _names(base['states'], 'states', where)
     controls = _names(base['controls'], 'controls', where)
     n, m = len(states), len(controls)
-    if n > MAX_DIMENSION:
-        raise SystemDefinitionError(f'{where}.states: {n} states, more than {MAX_DIMENSION}')
     if m >= n:
         raise SystemDefinitionError(
             f'{where}.controls: {m} controls for {n} states; the AGHF needs m < n'
@@ -340,14 +353,16 @@ def warm_up() -> None:
         get_system(name)
 
 
-def get_system(spec: str | Mapping[str, Any]) -> System:
-    """A built-in system by name, or a user's system from its mapping."""
+def get_system(spec: str | Mapping[str, Any], max_dimension: int = MAX_DIMENSION) -> System:
+    """A built-in system by name, or a user's system from its mapping (at most
+    ``max_dimension`` states)."""
     if isinstance(spec, str):
         if spec not in BUILTIN_SYSTEMS:
             raise UnknownSystemError(_unknown_message(spec))
-        return system_from_mapping(dict(BUILTIN_SYSTEMS[spec], name=spec))
+        return system_from_mapping(dict(BUILTIN_SYSTEMS[spec], name=spec),
+                                   max_dimension=max_dimension)
     if isinstance(spec, Mapping):
-        return system_from_mapping(spec)
+        return system_from_mapping(spec, max_dimension=max_dimension)
     raise UnknownSystemError(_unknown_message(spec))
 
 

@@ -8,15 +8,15 @@ request from a problem file's mapping (the client's one call).
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import yaml
 
-from aghf_planner.errors import LimitExceededError, ProblemError, SystemDefinitionError
-from aghf_planner.problem import Limits, Problem, load_problem, parse_yaml
+from aghf_planner.errors import ProblemError, SystemDefinitionError
+from aghf_planner.limits import Limits, check_sizes, checked_timeout
+from aghf_planner.problem import Problem, load_problem, parse_yaml
 from aghf_planner.settings import SolverSettings
 
 from .obstacles import constraint_mapping, fill_constraints, recordable
@@ -40,19 +40,15 @@ class RequestDefaults:
     frame_id: str = 'map'
 
 
-@dataclass(frozen=True)
-class RequestLimits:
-    """The node's limits on the fields a request carries beyond the core's :class:`Limits`.
-
-    Checked before anything is parsed, so a request over them costs nothing.
-    """
-
-    max_definition_length: int = 100_000
-    max_timeout: float = 86_400.0
-    max_name_length: int = 256
-    """``system`` (a built-in's name) and ``frame_id``: a ROS name or frame is far shorter."""
-    max_array_length: int = 1024
-    """``start``, ``goal``, the masks and ``initial_scale``: far above any state dimension."""
+RequestLimits = Limits
+"""The node's limits on a request's own fields: the core's :class:`Limits` (of which
+:func:`job_from_request` reads ``max_definition_length``, ``max_timeout``, ``max_name_length``
+and ``max_array_length`` from its ``wire`` argument)."""
+WIRE_LIMITS = ('max_definition_length', 'max_timeout', 'max_name_length', 'max_array_length')
+SIZED_FIELDS = ('system_definition', 'system', 'frame_id', 'start', 'goal', 'start_free',
+                'goal_free', 'initial_scale', 'obstacles', 'control_bounds')
+"""The request's text and array fields, checked by length (the core's ``check_sizes``) before
+any is read."""
 
 
 @dataclass(frozen=True)
@@ -105,70 +101,28 @@ def problem_mapping(request: Any, defaults: RequestDefaults = RequestDefaults())
 
 
 def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults(),
-                     limits: Limits = Limits(), wire: RequestLimits = RequestLimits()) -> PlanJob:
+                     limits: Limits = Limits(), wire: Limits | None = None) -> PlanJob:
     """Validate a PlanMotion request or goal into a :class:`PlanJob`.
 
-    The checks that cost nothing come first (the timeout, the definition's size, its number of
-    states), then the core's validation. Raises the core's :class:`ProblemError` (or a
-    subclass; :class:`LimitExceededError` for a limit) naming the offending field.
+    The core checks every limit once, the cheap ones first (the fields' lengths, the timeout,
+    then, before any expression is parsed, the number of states and the solver values); ``wire``
+    (when given) holds the limits of the request's own fields. Raises the core's
+    :class:`ProblemError` (or a subclass; :class:`LimitExceededError` for a limit) naming the
+    offending field.
     """
-    _check_fields_first(request, wire)
-    timeout = float(request.timeout)
-    if not math.isfinite(timeout) or timeout < 0:
-        raise ProblemError(f'timeout: must be positive (or 0 for the node default), got {timeout}')
-    if timeout > wire.max_timeout:
-        raise LimitExceededError(
-            f'timeout: {timeout:g} s is over the limit max_timeout = {wire.max_timeout:g} s')
+    if wire is not None:
+        limits = replace(limits, **{name: getattr(wire, name) for name in WIRE_LIMITS})
+    check_sizes({name: getattr(request, name) for name in SIZED_FIELDS}, limits)
+    timeout = checked_timeout(request.timeout, limits)
     mapping = problem_mapping(request, defaults)
-    _check_limits_first(mapping, limits)
     problem = load_problem(mapping, limits)
     return PlanJob(
         problem=problem,
         mapping=recordable(mapping),
-        timeout=min(_or_default(timeout, defaults.timeout), wire.max_timeout),
+        timeout=min(_or_default(timeout, defaults.timeout), limits.max_timeout),
         frame_id=request.frame_id or defaults.frame_id,
         record=bool(request.record),
     )
-
-
-ARRAY_FIELDS = ('start', 'goal', 'start_free', 'goal_free', 'initial_scale', 'obstacles',
-                'control_bounds')
-
-
-def _check_fields_first(request: Any, wire: RequestLimits) -> None:
-    """Every string and array field of a request against its bound, before any is read: the
-    node answers a request over one at the cost of a few len() calls, whatever else it holds."""
-    strings = (('system_definition', wire.max_definition_length, 'max_definition_length'),
-               ('system', wire.max_name_length, 'max_name_length'),
-               ('frame_id', wire.max_name_length, 'max_name_length'))
-    for name, limit, label in strings:
-        length = len(getattr(request, name))
-        if length > limit:
-            raise LimitExceededError(
-                f'{name}: {length} characters is over the limit {label} = {limit}')
-    for name in ARRAY_FIELDS:
-        length = len(getattr(request, name))
-        if length > wire.max_array_length:
-            raise LimitExceededError(f'{name}: {length} values is over the limit '
-                                     f'max_array_length = {wire.max_array_length}')
-
-
-def _check_limits_first(mapping: Mapping[str, Any], limits: Limits) -> None:
-    """The limits the core checks after parsing the system, checked before: a request over one
-    is refused at no cost, whatever its other faults (the core's messages)."""
-    system = mapping['system']
-    states = system.get('states') if isinstance(system, Mapping) else None
-    if isinstance(states, Sequence) and not isinstance(states, str):
-        if len(states) > limits.max_dimension:
-            raise LimitExceededError(
-                f'system.states: {len(states)} states is over the limit {limits.max_dimension}')
-    solver = mapping['solver']
-    if solver['grid_points'] > limits.max_grid_points:
-        raise LimitExceededError(f'solver.grid_points: {solver["grid_points"]} is over the limit '
-                                 f'{limits.max_grid_points}')
-    if solver['s_max'] > limits.max_s_max:  # (False for NaN: the core refuses it)
-        raise LimitExceededError(f'solver.s_max: {solver["s_max"]:g} is over the limit '
-                                 f'{limits.max_s_max:g}')
 
 
 def request_from_mapping(mapping: Mapping[str, Any], request_type: type, *,
