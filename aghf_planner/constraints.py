@@ -29,6 +29,7 @@ from .obstacles import (
     route,
 )
 from .problem import Problem
+from .result import finite_or_none
 
 OBSTACLE_WEIGHT = 1e2
 """The obstacle penalty's first weight, per unit time and squared length of intrusion."""
@@ -149,13 +150,10 @@ class KeepClear:
         """What the answer tells: clearance and distance along the integrated path, bounds."""
         out: dict[str, Any] = {}
         if self.field is not None:
-            out['clearance'] = _finite(self.field.minimum(ex.states))
-            out['min_distance'] = _finite(self.field.distance(ex.states))
+            out['clearance'] = finite_or_none(self.field.minimum(ex.states))
+            out['min_distance'] = finite_or_none(self.field.distance(ex.states))
         if self.bounds is not None:
             out['control_bound_violation'] = bound_violation(self.bounds,
                                                              midpoint_controls(disc, X))
             out['bounds_hold'] = bound_violation(self.bounds, ex.controls) <= 0
         return out
-
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None

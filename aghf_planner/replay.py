@@ -27,10 +27,11 @@ import numpy as np
 import yaml
 
 from .console import ArgumentParser, UsageError, console_main, import_extra
-from .result import PlanResult, PlanStatus, Snapshot
+from .result import NS, PlanResult, PlanStatus, Snapshot
 
-NS = 1_000_000_000
 TOPIC_PREFIX = '/aghf/'
+OLD_SUMMARY_KEYS = {'T': 'terminal_time', 'E': 'energy'}
+"""Keys of /aghf/plan/summary in files written before it was ``PlanResult.summary``."""
 
 
 class ReplayError(Exception):
@@ -187,7 +188,7 @@ def _decode_flow(rec: Recording) -> None:
         elif topic == '/aghf/plan/controls':
             rec.controls = msg
         else:
-            rec.summary = _json(msg.data)
+            rec.summary = current_summary(_json(msg.data))
 
 
 def _json(text: str) -> dict[str, Any] | None:
@@ -199,6 +200,13 @@ def _json(text: str) -> dict[str, Any] | None:
         except yaml.YAMLError:
             return None
     return value if isinstance(value, dict) else None
+
+
+def current_summary(value: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A recorded summary with the keys of :meth:`PlanResult.summary`, old files' renamed."""
+    if value is None:
+        return None
+    return {OLD_SUMMARY_KEYS.get(key, key): item for key, item in value.items()}
 
 
 def _nan(x: Any) -> float:
@@ -222,8 +230,8 @@ def plan_result(rec: Recording) -> PlanResult:
         success=bool(summary.get('success', False)),
         status=status,
         message=message,
-        terminal_time=_nan(summary.get('T')),
-        energy=_nan(summary.get('E')),
+        terminal_time=_nan(summary.get('terminal_time')),
+        energy=_nan(summary.get('energy')),
         endpoint_error=_nan(summary.get('endpoint_error')),
         solve_seconds=float(summary.get('solve_seconds') or 0.0),
         action_history=history,
@@ -275,8 +283,8 @@ def describe(rec: Recording) -> str:
         s = rec.summary
         lines.append(f"plan: {s.get('status_name', s.get('status'))} ({s.get('status')}): "
                      f"{s.get('message', '')}")
-        lines.append(f"final: T = {_fmt(s.get('T'))}  E = {_fmt(s.get('E'))}  endpoint error "
-                     f"= {_fmt(s.get('endpoint_error'), '.3g')}  solve = "
+        lines.append(f"final: T = {_fmt(s.get('terminal_time'))}  E = {_fmt(s.get('energy'))}  "
+                     f"endpoint error = {_fmt(s.get('endpoint_error'), '.3g')}  solve = "
                      f"{_fmt(s.get('solve_seconds'), '.3f')} s")
     else:
         lines.append('plan: not recorded (the file ends before the plan)')

@@ -5,6 +5,7 @@ no solver.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -13,7 +14,23 @@ import numpy as np
 
 from .status import PlanStatus
 
-__all__ = ['PlanResult', 'PlanStatus', 'Snapshot']
+__all__ = ['NS', 'PlanResult', 'PlanStatus', 'Snapshot', 'finite_or_none', 'plan_numbers']
+
+NS = 1_000_000_000
+"""Nanoseconds in a second: the stamps of messages and the log times of recordings."""
+
+
+def finite_or_none(x: float | None) -> float | None:
+    """``x`` as a float, or None when it is None, NaN or infinite (JSON has no NaN)."""
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def plan_numbers(success: bool, terminal_time: float, energy: float, endpoint_error: float
+                 ) -> dict[str, Any]:
+    """How a plan ended, spelled the one way every writer spells it (plan.json, the recording's
+    summary, the client's JSON): non-finite numbers as None."""
+    return {'success': bool(success), 'terminal_time': finite_or_none(terminal_time),
+            'energy': finite_or_none(energy), 'endpoint_error': finite_or_none(endpoint_error)}
 
 
 @dataclass(frozen=True)
@@ -59,26 +76,27 @@ class PlanResult:
     curve_names: tuple[str, ...] = ()
     stats: Mapping[str, Any] = field(default_factory=dict)
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able contents (the plan.json format)."""
-        def num(x: float) -> float | None:
-            return float(x) if np.isfinite(x) else None
-
+    def summary(self) -> dict[str, Any]:
+        """The plan's outcome as plain JSON-able data: the recording's ``/aghf/plan/summary``
+        and the head of :meth:`to_dict`."""
         return {
-            'success': self.success,
+            **plan_numbers(self.success, self.terminal_time, self.energy, self.endpoint_error),
             'status': int(self.status),
             'status_name': self.status.name,
             'message': self.message,
-            'terminal_time': num(self.terminal_time),
-            'energy': num(self.energy),
-            'endpoint_error': num(self.endpoint_error),
+            'solve_seconds': finite_or_none(self.solve_seconds),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able contents (the plan.json format): :meth:`summary` and the arrays."""
+        return {
+            **self.summary(),
             'time': self.time.tolist(),
             'states': self.states.tolist(),
             'controls': self.controls.tolist(),
             'state_names': list(self.state_names),
             'control_names': list(self.control_names),
             'action_history': self.action_history.tolist(),
-            'solve_seconds': self.solve_seconds,
             'settings': dict(self.settings),
             'curve': self.curve.tolist(),
             'curve_names': list(self.curve_names),

@@ -36,6 +36,7 @@ from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
 from aghf_planner.problem import EXAMPLES, read_problem_file
+from aghf_planner.result import finite_or_none, plan_numbers
 from msg_adapters import (
     ErrorCode,
     arrays_from_path,
@@ -234,16 +235,13 @@ class Plan:
             energy=math.nan, endpoint_error=math.nan), status)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able data (non-finite numbers as None)."""
-        def num(x: float) -> float | None:
-            return float(x) if math.isfinite(x) else None
-
+        """Plain JSON-able data (non-finite numbers as None), the numbers spelled as in
+        ``PlanResult.to_dict``."""
         return {
-            'success': self.success, 'error_code': self.error_code,
-            'error_name': self.error_name, 'error_msg': self.error_msg,
-            'terminal_time': num(self.terminal_time), 'energy': num(self.energy),
-            'endpoint_error': num(self.endpoint_error), 'planning_time': self.planning_time,
-            'clearance': num(self.clearance),
+            **plan_numbers(self.success, self.terminal_time, self.energy, self.endpoint_error),
+            'error_code': self.error_code, 'error_name': self.error_name,
+            'error_msg': self.error_msg, 'planning_time': self.planning_time,
+            'clearance': finite_or_none(self.clearance),
             'recording': self.recording, 'frame_id': self.frame_id,
             'state_names': list(self.state_names), 'control_names': list(self.control_names),
             'time': self.time.tolist(), 'states': self.states.tolist(),
@@ -456,11 +454,6 @@ class PlannerClient:
 
 
 # --- aghf-plan-client --------------------------------------------------------------------------
-def answer_dict(answer: Any) -> dict[str, Any]:
-    """The answer (service Response or action Result) as plain JSON-able data."""
-    return Plan.from_answer(answer).to_dict()
-
-
 def summary(plan: Plan) -> str:
     """The line a person reads after a plan."""
     return (f'{plan.error_name}: T = {plan.terminal_time:.6g} s  '

@@ -25,7 +25,8 @@ from rclpy.qos import (
 )
 from rclpy.serialization import deserialize_message
 
-from .replay import NS, Recording, ReplayError
+from .replay import Recording, ReplayError
+from .result import NS
 
 
 def qos_from_yaml(text: str) -> Any:

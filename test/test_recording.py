@@ -152,8 +152,10 @@ def test_curve_paths_and_plan_messages(recorded):
     np.testing.assert_array_equal(u, result.controls[:, 0])
     summary = yaml.safe_load(msgs['/aghf/plan/summary'][0][1].data)
     assert summary['success'] is True and summary['status'] == 0
-    assert summary['T'] == result.terminal_time and summary['E'] == result.energy
+    assert summary['terminal_time'] == result.terminal_time and summary['energy'] == result.energy
     assert set(summary) >= {'message', 'endpoint_error', 'solve_seconds'}
+    # One spelling: the recorded summary is PlanResult.summary, the head of plan.json's to_dict.
+    assert summary == result.summary() and result.to_dict().items() >= summary.items()
     problem = yaml.safe_load(msgs['/aghf/problem'][0][1].data)
     assert problem['problem']['system'] == 'unicycle'
     assert problem['request'] == 'example: parallel_parking'

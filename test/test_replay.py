@@ -15,8 +15,8 @@ from matplotlib.image import imread
 from aghf_planner import load_problem, plan
 from aghf_planner.plotting import PLOT_NAMES, write_plots
 from aghf_planner.recording import FlowRecorder
+from aghf_planner.replay import current_summary, plan_result, read_recording
 from aghf_planner.replay import main as replay_main
-from aghf_planner.replay import plan_result, read_recording
 
 REPLAY = [sys.executable, '-m', 'aghf_planner.replay']
 
@@ -118,6 +118,14 @@ def test_rebuilt_plan_result(recorded):
     np.testing.assert_array_equal(got.controls, result.controls)
     np.testing.assert_allclose(got.time, result.time, atol=1e-9)  # nanosecond durations
     np.testing.assert_array_equal(got.action_history, [(s.s, s.action) for s in seen])
+
+
+def test_a_summary_of_an_older_file_reads_under_the_keys_of_plan_result_summary(recorded):
+    result = recorded[1]
+    old = {**result.summary(), 'T': result.terminal_time, 'E': result.energy}
+    del old['terminal_time'], old['energy']
+    assert current_summary(old) == result.summary()
+    assert read_recording(recorded[0]).summary == result.summary()
 
 
 def test_truncated_file(recorded, tmp_path, capsys):

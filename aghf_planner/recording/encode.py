@@ -14,10 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from ..result import PlanResult, Snapshot
+from ..result import NS, PlanResult, Snapshot
 from .schemas import typestore
 
-NS = 1_000_000_000
 CDR_LE = b'\x00\x01\x00\x00'  # encapsulation: plain CDR, little endian
 
 _TIME = struct.Struct('<iI')

@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import itertools
 import json
-import math
 import os
 import queue
 import re
@@ -29,7 +28,7 @@ import yaml
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from ..result import PlanResult, Snapshot
+from ..result import NS, PlanResult, Snapshot, finite_or_none
 from . import encode
 from .schemas import message_definition
 
@@ -188,7 +187,7 @@ class FlowRecorder:
         self._written = 0  # snapshots written
         self._add('/aghf/problem', self._t0, encode.encode_string(json.dumps({
             'format': FORMAT_VERSION, 'recorder': f'aghf_planner {__version__}',
-            'frame_id': self.frame_id, 'log_step_seconds': LOG_STEP_NS / encode.NS,
+            'frame_id': self.frame_id, 'log_step_seconds': LOG_STEP_NS / NS,
             'pose_map': self.problem.system.pose_map(),
             'problem': _plain(self.problem.describe()), 'request': request_text})))
         self._writer.flush()
@@ -262,21 +261,7 @@ class FlowRecorder:
                 self._add('/aghf/plan/controls', log_time,
                           encode.encode_control_trajectory(stamp, self.frame_id, result))
             self._add('/aghf/plan/summary', log_time,
-                      encode.encode_string(json.dumps(_summary(result))))
-
-
-def _num(x: float) -> float | None:
-    return float(x) if x is not None and math.isfinite(x) else None
-
-
-def _summary(result: PlanResult) -> dict[str, Any]:
-    """The /aghf/plan/summary JSON."""
-    return {
-        'success': bool(result.success), 'status': int(result.status),
-        'status_name': result.status.name, 'message': result.message,
-        'T': _num(result.terminal_time), 'E': _num(result.energy),
-        'endpoint_error': _num(result.endpoint_error), 'solve_seconds': _num(result.solve_seconds),
-    }
+                      encode.encode_string(json.dumps(result.summary())))
 
 
 def _plain(value: Any) -> Any:
@@ -290,5 +275,5 @@ def _plain(value: Any) -> Any:
     if isinstance(value, (int, np.integer)):
         return int(value)
     if isinstance(value, (float, np.floating)):
-        return _num(float(value))
+        return finite_or_none(float(value))
     return value if value is None or isinstance(value, str) else str(value)
