@@ -11,6 +11,9 @@ import math
 import numbers
 import reprlib
 
+MAX_MESSAGE_CHARS = 1000
+"""A message (the CLI's line, the wire's error_msg) is one line of at most this many characters,
+whatever the input echoed in it."""
 SHOWN_CHARACTERS = 40
 SHOWN_ITEMS = 5
 _SCANNED_ITEMS = 1000
@@ -37,14 +40,20 @@ def _bounded_text(value: object) -> str:
         return f'<a {type(value).__name__}>'
 
 
+def one_line(text: object, limit: int = MAX_MESSAGE_CHARS) -> str:
+    """``text`` on one line (runs of whitespace, newlines included, become one space), cut to
+    ``limit`` characters ('...' at the cut): messages echo input that can hold anything."""
+    text = ' '.join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
 def shown(value: object) -> str:
     """User input as it appears in a message: quoted, on one line, at most 40 characters.
 
     The input is cut before it is formatted (a string to a few times the shown length, any
     other value through a bounded repr), so showing costs the same for any size of input.
     """
-    text = ' '.join(repr(_bounded_text(value)).split())
-    return text if len(text) <= SHOWN_CHARACTERS else text[: SHOWN_CHARACTERS - 3] + '...'
+    return one_line(repr(_bounded_text(value)), SHOWN_CHARACTERS)
 
 
 def shown_list(values) -> str:

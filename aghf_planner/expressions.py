@@ -23,7 +23,12 @@ from types import MappingProxyType
 import sympy
 from sympy.core.function import Application
 
-from aghf_planner.errors import SystemDefinitionError, UnsafeExpressionError, finite_float
+from aghf_planner.errors import (
+    SystemDefinitionError,
+    UnsafeExpressionError,
+    finite_float,
+    one_line,
+)
 
 __all__ = [
     'ALLOWED_FUNCTIONS',
@@ -131,7 +136,7 @@ def check_names(names: Iterable[str], where: str) -> None:
     Raises :class:`SystemDefinitionError` naming the first bad name, so an expression can always
     refer to each declared name unambiguously.
     """
-    where = _one_line(where)
+    where = one_line(where)
     seen: set[str] = set()
     for name in names:
         if not isinstance(name, str):
@@ -179,7 +184,7 @@ def parse_expression(
                          ('max_depth', max_depth)):
         if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
             raise ValueError(f'{label} must be a positive integer, got {limit!r}')
-    where = _one_line(where)
+    where = one_line(where)
     parameters = {} if parameters is None else parameters
     check_names([*symbols, *parameters], where)
     for name, symbol in symbols.items():
@@ -200,7 +205,7 @@ def parse_expression(
             f'{where}: expression is nested too deeply to parse') from None
     except ValueError as exc:
         raise UnsafeExpressionError(f'{where}: expression cannot be parsed: '
-                                    f'{_one_line(str(exc))}') from None
+                                    f'{one_line(str(exc))}') from None
     _check_size(tree, where, max_nodes, max_depth)
     stand_ins = _real_stand_ins(symbols)
     builder = _Builder(body, {name: stand_ins.get(sym, sym) for name, sym in symbols.items()},
@@ -298,7 +303,7 @@ def _syntax_error(exc: SyntaxError, body: str, line_shift: int, col_shift: int) 
     where = f'column {column}'
     if len(lines) > 1 or line_shift:
         where = f'line {lineno + line_shift}, {where}'
-    return f'syntax error at {where}: {_one_line(exc.msg or "invalid syntax")}'
+    return f'syntax error at {where}: {one_line(exc.msg or "invalid syntax")}'
 
 
 def _parameter_value(name: str, value: object, where: str) -> sympy.Expr:
@@ -333,16 +338,9 @@ def _integer(value: int, where: str, what: str) -> sympy.Integer:
     return sympy.Integer(value)
 
 
-def _one_line(text: str) -> str:
-    return ' '.join(str(text).split())
-
-
 def _quote(text: str) -> str:
     """Quote a piece of the input for a message: one line, at most a few dozen characters."""
-    text = _one_line(text)
-    if len(text) > _SEGMENT_CHARS:
-        text = text[:_SEGMENT_CHARS - 3] + '...'
-    return repr(text)
+    return repr(one_line(text, _SEGMENT_CHARS))
 
 
 def _exact_bits(number: sympy.Rational) -> int:

@@ -6,6 +6,8 @@
 - :mod:`.errors`: the one table from core exceptions and plan statuses to wire error codes.
 """
 
+from aghf_planner.errors import MAX_MESSAGE_CHARS, one_line
+
 from .errors import ErrorCode, error_code_for, error_name
 from .request import (
     WIRE_SOLVER_KEYS,
@@ -17,14 +19,12 @@ from .request import (
     request_from_mapping,
 )
 from .result import (
-    MAX_MESSAGE_CHARS,
     arrays_from_path,
     arrays_from_trajectory,
     duration_seconds,
     feedback_from_snapshot,
     fill_answer,
     fill_error,
-    one_line,
     path_from_result,
     quaternion_yaw,
     trajectory_from_result,

@@ -17,22 +17,13 @@ from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Path
 
 from aghf_interfaces.msg import ControlTrajectory, ControlTrajectoryPoint
+from aghf_planner.errors import one_line
 from aghf_planner.result import PlanResult, Snapshot
 
 from .errors import ErrorCode, error_code_for
 from .obstacles import fill_clearance
 
 NS = 1_000_000_000
-MAX_MESSAGE_CHARS = 1000
-"""error_msg is one line of at most this many characters, whatever the input echoed in it."""
-
-
-def one_line(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
-    """``text`` on one line (runs of whitespace, newlines included, become one space) and cut to
-    ``limit`` characters: messages echo input (a key, a system name) that can hold anything."""
-    text = ' '.join(str(text).split())
-    return text if len(text) <= limit else text[:limit - 3] + '...'
-
 
 INT32_MAX = 2**31 - 1
 """builtin_interfaces Time and Duration hold their seconds in an int32: 2**31 - 1 at most."""
