@@ -10,10 +10,11 @@ import pytest
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner import EXAMPLES, load_problem
 from aghf_planner.errors import LimitExceededError, ProblemError, shown, shown_list
-from aghf_planner.problem import parse_yaml
+from aghf_planner.problem import Limits, parse_yaml
 from aghf_planner.settings import SETTING_BOUNDS, SolverSettings
+from aghf_planner.systems import MAX_DIMENSION
 from aghf_planner.yaml_text import MAX_EXPANDED_NODES
-from msg_adapters import job_from_request, request_from_mapping
+from msg_adapters import ErrorCode, error_code_for, job_from_request, request_from_mapping
 
 
 @pytest.mark.parametrize('text, value', [
@@ -157,3 +158,38 @@ def test_integers_of_any_size_are_numbers_or_one_line(change, where):
     with pytest.raises(ProblemError, match=f'^{where}: ') as info:
         load_problem(mapping)
     assert len(str(info.value)) < 200
+
+
+UNSAFE = "__import__('os').system('true')"
+
+
+def _chain(n):
+    """An n-state chain of integrators whose drift is unsafe text: only a parse would see it."""
+    states = [f'q{i}' for i in range(n)]
+    return {'system': {'states': states, 'controls': ['u'], 'drift': [UNSAFE, *states[2:], 0],
+                       'inputs': [[0]] * (n - 1) + [[1]]},
+            'start': [0.0] * n, 'goal': [1.0] + [0.0] * (n - 1), 'terminal_time': 1.0}
+
+
+@pytest.mark.parametrize('n, limits, limit', [
+    (MAX_DIMENSION + 1, Limits(), MAX_DIMENSION),
+    (MAX_DIMENSION + 1, Limits(max_dimension=MAX_DIMENSION + 100), MAX_DIMENSION),
+    (5, Limits(max_dimension=4), 4),
+])
+def test_too_many_states_is_one_limit_with_one_code_before_any_parsing(n, limits, limit):
+    with pytest.raises(LimitExceededError,
+                       match=f'^system.states: {n} states is over the limit {limit}$') as info:
+        load_problem(_chain(n), limits)
+    assert error_code_for(info.value) == ErrorCode.INVALID_REQUEST
+
+
+def test_a_built_in_system_over_the_dimension_limit_is_refused():
+    with pytest.raises(LimitExceededError, match='^system.states: 3 states is over the limit 2$'):
+        load_problem(EXAMPLES['parallel_parking'], Limits(max_dimension=2))
+
+
+@pytest.mark.parametrize('solver, field', [({'grid_points': 301}, 'solver.grid_points'),
+                                           ({'s_max': 11.0}, 'solver.s_max')])
+def test_solver_limits_answer_before_the_system_is_parsed(solver, field):
+    with pytest.raises(LimitExceededError, match=f'^{field}: '):
+        load_problem({**_chain(3), 'solver': solver}, Limits(max_grid_points=300, max_s_max=10.0))
