@@ -139,8 +139,9 @@ def _positive(value: Any, where: str, upper: float = math.inf) -> float:
     return out
 
 
-def _setting(key: str, value: Any, default: Any) -> Any:
-    """One solver setting checked against its row of SETTING_BOUNDS, before it is converted."""
+def _setting(key: str, value: Any, default: Any, high: float = math.inf) -> Any:
+    """One solver setting checked against its row of SETTING_BOUNDS and a limit (``high``, the
+    lower of the two answers), before it is converted."""
     where, bound = f'solver.{key}', SETTING_BOUNDS[key]
     if isinstance(default, bool):
         if not isinstance(value, (bool, np.bool_)):
@@ -156,8 +157,10 @@ def _setting(key: str, value: Any, default: Any) -> Any:
             raise ProblemError(f'{where}: expected a whole number, got {shown(value)}')
     else:
         value = finite_float(value, where, ProblemError)
-    if value > bound.high:
-        raise LimitExceededError(f'{where}: {shown(value)} is over the limit {bound.high:g}')
+    high = min(bound.high, high)
+    if value > high:
+        number = f'{value:g}' if value < 1e300 else shown(value)  # (an int may be any size)
+        raise LimitExceededError(f'{where}: {number} is over the limit {high:g}')
     if value < bound.low or (bound.open_low and value == bound.low):
         relation = 'over' if bound.open_low else 'at least'
         if bound.low == 0 and bound.open_low:
@@ -178,23 +181,17 @@ def _solver(value: Any, limits: Limits = Limits()) -> SolverSettings:
     if unknown:
         raise ProblemError(f'solver: unknown setting(s) {shown_list(unknown)}; '
                            f'allowed: {", ".join(sorted(known))}')
-    settings = replace(defaults, **{k: _setting(k, v, known[k]) for k, v in value.items()})
+    highs = {'grid_points': limits.max_grid_points, 'max_grid_points': limits.max_grid_points,
+             's_max': limits.max_s_max, 'penalty': limits.max_penalty}
+    settings = replace(defaults, **{k: _setting(k, v, known[k], highs.get(k, math.inf))
+                                    for k, v in value.items()})
     steps = max(settings.grid_points, settings.max_grid_points) * settings.substeps
     if steps > MAX_PATH_STEPS:
         raise LimitExceededError(
             f'solver.substeps: {settings.substeps} substeps on up to '
             f'{max(settings.grid_points, settings.max_grid_points)} grid points is {steps} steps '
             f'of the integrated path, over the limit {MAX_PATH_STEPS}')
-    for key, limit in (('grid_points', limits.max_grid_points), ('s_max', limits.max_s_max),
-                       ('penalty', limits.max_penalty)):
-        if getattr(settings, key) > limit:
-            raise LimitExceededError(
-                f'solver.{key}: {getattr(settings, key):g} is over the limit {limit:g}')
-    if settings.max_grid_points > limits.max_grid_points:  # refinement stays within the limit
-        if 'max_grid_points' in value:
-            raise LimitExceededError(
-                f'solver.max_grid_points: {settings.max_grid_points} is over the limit '
-                f'{limits.max_grid_points}')
+    if settings.max_grid_points > limits.max_grid_points:  # the default refinement, within it
         settings = replace(settings, max_grid_points=limits.max_grid_points)
     return settings
 
