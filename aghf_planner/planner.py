@@ -431,7 +431,6 @@ class _Run:
         status = flow.status
         if status < 0 or status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
             return self.result(attempt, status, flow.message + restarted, t_start)
-        check_invertible(model, flow.curve, attempt.disc.grid, 'final')
 
         def on_stage(stage: Stage, disc: Discretization, X: np.ndarray) -> None:
             attempt.stages.append(stage)
@@ -448,6 +447,8 @@ class _Run:
         message = flow.message + restarted + _stages_note(attempt.stages)
         curve = dict(curve=out.curve)
         if out.extraction is None or out.diverged_at is not None:
+            # a singular F_bar on the flow's curve is the clearer reason, when it is one
+            check_invertible(model, flow.curve, attempt.disc.grid, 'final')
             at = '' if out.diverged_at is None else f' from t = {out.diverged_at:.3g}'
             return self.result(attempt, PlanStatus.DIVERGED, (
                 f'{message}; the integrated path is not finite{at} (the dynamics blow up or '
