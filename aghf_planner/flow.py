@@ -153,7 +153,7 @@ class Discretization:
         cost = (w - self.shift) ** 2 @ self.d
         for term in self.terms:  # the extra costs see the raw w
             cost = cost + term.value(xb, w)
-        return float(np.sum(self.dt * cost))
+        return float(self.dt @ cost)
 
     def true_time(self, X: np.ndarray) -> np.ndarray:
         """True time at the nodes of curve ``X``: the grid, or ``int a^2 dt`` for free T."""
@@ -551,10 +551,10 @@ def newton_polish(
             g, blocks = disc.gradient(X, with_hessian=True)
             g = g.ravel() * free
         step = -lu.solve(lu.factor_symmetric(disc.banded(blocks, mu * mass)), g)
-        if not np.all(np.isfinite(step)):
+        X_new, A_new, rho = _try_step(disc, X, A, g, step, mu * mass)
+        if rho is None:  # a step that is not finite: a shorter one
             mu, fresh = max(10 * mu, 1e-2), False
             continue
-        X_new, A_new, rho = _try_step(disc, X, A, g, step, mu * mass)
         fresh = rho > 0.1
         if fresh:
             size = float(np.max(np.abs(X_new - X)))
@@ -583,14 +583,17 @@ region shrinks (each halving costs one action evaluation, a shrink one factorisa
 
 
 def _try_step(disc: Discretization, X: np.ndarray, A: float, g: np.ndarray, step: np.ndarray,
-              shift: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """The trial curve along ``step``, its action and decrease ratio (full step, else halved).
+              shift: np.ndarray) -> tuple[np.ndarray, float, float | None]:
+    """The trial curve along ``step``, its action and decrease ratio (full step, else halved);
+    the ratio None when the step is not finite.
 
     The predicted decrease needs ``step^T H step``, which the linear system gives for free:
     ``(H + diag(shift)) step = -g``, so ``step^T H step = -g.step - step^T diag(shift) step``.
     """
     gs = float(g @ step)
     curvature = -gs - float((shift * step) @ step)
+    if not np.isfinite(curvature):  # a non-finite entry of the step makes it so
+        return X, A, None
     alpha, best = 1.0, None
     for _ in range(LINE_SEARCH_HALVINGS + 1):
         X_new = X + alpha * step.reshape(X.shape)
