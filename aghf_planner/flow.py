@@ -85,15 +85,15 @@ def _to_midpoint_and_slope(dt_bytes: bytes, n: int) -> tuple[np.ndarray, np.ndar
 @functools.lru_cache(maxsize=16)
 def _pair_pattern(N: int, n: int) -> tuple[np.ndarray, ...]:
     """Row and column of every entry of the intervals' (2n, 2n) Hessian blocks, in their order;
-    their flat positions in gbtrf storage, and which belong to even intervals (the even and the
-    odd intervals' blocks do not overlap, so each parity is one scatter)."""
+    and the flat positions in gbtrf storage of the even intervals' entries, then the odd ones'
+    (the even and the odd intervals' blocks do not overlap, so each parity is one scatter)."""
     n2, K, bw = 2 * n, N - 1, 2 * n - 1
     ii, jj = np.meshgrid(np.arange(n2), np.arange(n2), indexing='ij')
     base = np.arange(K)[:, None, None] * n
-    rows, cols = (base + ii).ravel(), (base + jj).ravel()
+    rows, cols = (base + ii).reshape(K, -1), (base + jj).reshape(K, -1)
     flat = (2 * bw + rows - cols) * (N * n) + cols
-    even = (np.arange(K) % 2 == 0).repeat(n2 * n2)
-    return tuple(_frozen(a) for a in (rows, cols, flat, even))
+    return tuple(_frozen(a) for a in (rows.ravel(), cols.ravel(), flat[0::2].ravel(),
+                                      flat[1::2].ravel()))
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -126,9 +126,10 @@ class Discretization:
         mass[1:] += self.dt / 2
         self.mass = mass
         self._to_z, self._to_z_T = _to_midpoint_and_slope(self.dt.tobytes(), self.n)
-        rows, cols, flat, even = _pair_pattern(self.N, self.n)
+        rows, cols, flat_even, flat_odd = _pair_pattern(self.N, self.n)
         self._pattern = rows, cols
-        self._banded_index = flat, (self.free[rows] & self.free[cols]).astype(float), even
+        keep = (self.free[rows] & self.free[cols]).astype(float).reshape(self.N - 1, -1)
+        self._banded_index = flat_even, flat_odd, keep[0::2].ravel(), keep[1::2].ravel()
 
     def copy(self) -> Discretization:
         """A copy whose weights and multipliers can change without touching this one."""
@@ -237,12 +238,11 @@ class Discretization:
 
         Rows and columns of held entries become identity rows, so the solution keeps them.
         """
-        flat, keep, even = self._banded_index
-        values = blocks.ravel() * keep
+        flat_even, flat_odd, keep_even, keep_odd = self._banded_index
         ab = np.zeros((3 * self.bandwidth + 1, self.N * self.n))
         out = ab.ravel()
-        out[flat[even]] = values[even]
-        out[flat[~even]] += values[~even]
+        out[flat_even] = blocks[0::2].ravel() * keep_even
+        out[flat_odd] += blocks[1::2].ravel() * keep_odd
         ab[2 * self.bandwidth] += np.where(self.free, shift, 1.0)
         return ab
 
