@@ -136,7 +136,7 @@ def main() -> None:
     reps = 3 if args.quick else args.repeats
     results = {'parking': parking(reps), 'cold': cold(3 if args.quick else 7),
                'collocation': collocation(3 if args.quick else 5)}
-    results['grid'] = grid_scaling([50, 100, 200, 400, 800], max(3, reps // 4))
+    results['grid'] = grid_scaling([50, 100, 200, 400, 800, 1600], max(3, reps // 4))
     results['dimension'] = dimension_scaling([2, 4, 6, 8, 10, 12], max(3, reps // 4))
     plain = results['parking']['forms']['plain']
     col = results['collocation']
