@@ -122,9 +122,9 @@ class FlowModel:
     components; ``control_slice`` picks the original system's controls out of ``w`` (for free
     terminal time these are ``a * u``). ``drift`` and ``fbar_terms`` are ``h``, ``F_bar`` and their
     first and second derivatives in x (the derivative index last), compiled; ``closed_form``, when
-    ``F_bar`` is simple enough to invert symbolically, is ``w``, ``(w, dw/dz)`` and ``d2w/dz2``
-    compiled from that inverse (faster per call than the numeric path; the last holds w and dw/dz
-    too, so that the Hessian needs one call).
+    ``F_bar`` is simple enough to invert symbolically, is that inverse, ``w``, ``(w, dw/dz)`` and
+    ``d2w/dz2`` compiled (faster per call than the numeric path; the last holds w and dw/dz too,
+    so that the Hessian needs one call).
     """
 
     system: System
@@ -136,7 +136,7 @@ class FlowModel:
     fbar_terms: tuple[ArrayFunction, ArrayFunction, ArrayFunction]
     dynamics: Callable[..., list]
     slip_dynamics: Callable[..., list]
-    closed_form: tuple[ArrayFunction, ArrayFunction, ArrayFunction] | None = None
+    closed_form: tuple[ArrayFunction, ArrayFunction, ArrayFunction, ArrayFunction] | None = None
     origin: str = field(default='derived', compare=False)
     """How this process got the model: 'derived' (sympy) or 'disk' (the model cache)."""
 
@@ -170,11 +170,23 @@ class FlowModel:
         """``F_bar`` at N points, (N, n, n)."""
         return self.fbar_terms[0](*x_columns)
 
+    def conditioned(self, *x_columns: np.ndarray, limit: float) -> bool:
+        """Whether ``F_bar`` is surely conditioned better than ``limit`` at every point: its
+        condition number in the Frobenius norm (at least the 2-norm one) from the closed-form
+        inverse is below it. False when that does not tell (no closed form, not finite)."""
+        if self.closed_form is None:
+            return False
+        with np.errstate(all='ignore'):  # a singular point gives inf or nan: not passed
+            F, inverse = self.fbar(*x_columns), self.closed_form[0](*x_columns)
+            bound = np.sqrt(np.einsum('kij,kij->k', F, F)
+                            * np.einsum('kij,kij->k', inverse, inverse))
+        return bool(np.all(bound < limit))
+
     def residual(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``w = F_bar(x)^{-1} (v - h(x))`` at N points (rows of x and v), (N, n)."""
         cols = tuple(x.T)
         if self.closed_form is not None:
-            return self.closed_form[0](*cols, *v.T)
+            return self.closed_form[1](*cols, *v.T)
         r = v - self.drift[0](*cols)
         return np.linalg.solve(self.fbar_terms[0](*cols), r[:, :, None])[:, :, 0]
 
@@ -189,9 +201,9 @@ class FlowModel:
         N, n = len(x), self.n
         if self.closed_form is not None:
             if order < 2:
-                wJ = self.closed_form[1](*cols, *v.T)
+                wJ = self.closed_form[2](*cols, *v.T)
                 return wJ[:, :n], wJ[:, n:].reshape(N, n, 2 * n), None
-            wJS = self.closed_form[2](*cols, *v.T)
+            wJS = self.closed_form[3](*cols, *v.T)
             first = n * (1 + 2 * n)
             return (wJS[:, :n], wJS[:, n:first].reshape(N, n, 2 * n),
                     wJS[:, first:].reshape(N, n, 2 * n, 2 * n))
@@ -395,7 +407,8 @@ too fast (bench/bench_derivation.py: one column whose entries all depend on ever
 
 
 def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
-    """``w``, ``(w, dw/dz)`` and ``d2w/dz2`` from the symbolic inverse, or None (see above).
+    """``F_bar^{-1}``, ``w``, ``(w, dw/dz)`` and ``(w, dw/dz, d2w/dz2)`` from the symbolic
+    inverse, or None (see above).
 
     The inverse is ``LUsolve`` of the identity, what ``inv(method='LU')`` computes, without its
     invertibility check (a ``simplify`` of the determinant, which imports sympy.physics, 0.1 s):
@@ -409,11 +422,13 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
         return None
     v = [sympy.Symbol(f'{_INTERNAL}v{i}', real=True) for i in range(dim)]
     z = x + v
-    w = fbar.LUsolve(sympy.eye(dim)) * (sympy.Matrix(v) - h)
+    inverse = fbar.LUsolve(sympy.eye(dim))
+    w = inverse * (sympy.Matrix(v) - h)
     jac = w.jacobian(z)
     hess = [jac[i, :].jacobian(z) for i in range(dim)]
     first = list(w) + list(jac)
     return (
+        ArrayFunction(list(inverse), (dim, dim), x),
         ArrayFunction(list(w), (dim,), z),
         ArrayFunction(first, (len(first),), z),
         # w, dw/dz and d2w/dz2 in one function: one call, their common subexpressions once

@@ -97,6 +97,8 @@ def fixed_mask(problem: Problem, model: FlowModel, N: int) -> np.ndarray:
 def check_invertible(model: FlowModel, X: np.ndarray, grid: np.ndarray, which: str) -> None:
     """Raise if F_bar = [F_c | F] is singular (or near it) anywhere on curve ``X``."""
     with np.errstate(all='ignore'):
+        if model.conditioned(*X.T, limit=SINGULAR_CONDITION):
+            return  # the cheap bound says so; else the 2-norm condition numbers (an SVD each)
         Fb = model.fbar(*X.T)
         ok = np.all(np.isfinite(Fb), axis=(1, 2))
         cond = np.full(len(X), np.inf)

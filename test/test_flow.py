@@ -119,6 +119,24 @@ def test_numeric_inverse_matches_the_closed_form(spec, ftt):
     assert np.allclose(model.residual(x, v), numeric.residual(x, v))
 
 
+@pytest.mark.parametrize('spec,ftt', [('unicycle', True), ('kinematic_car', False),
+                                      (DENSE, True)])
+def test_the_cheap_condition_bound_is_never_below_the_true_condition_number(spec, ftt):
+    system = get_system(spec)
+    model = flow_model(system, ftt, complement_columns(system, np.zeros(system.n)))
+    x = np.random.default_rng(4).standard_normal((40, model.n)) * 0.4
+    if ftt:
+        x[:, model.scale_index] += 1.0
+    cond = np.linalg.cond(model.fbar(*x.T))
+    # it passes a curve only when every point is conditioned better than the limit, so the
+    # limit between the largest condition number and the bound decides as the SVD would
+    assert model.conditioned(*x.T, limit=10 * cond.max() * model.n)
+    assert not model.conditioned(*x.T, limit=cond.max())
+    if ftt:  # a time scale a = 0 makes F_bar singular: the bound never passes it
+        x[5, model.scale_index] = 0.0
+        assert not model.conditioned(*x.T, limit=1e10)
+
+
 def test_scipys_bdf_factors_with_the_banded_lu():
     r = plan('parallel_parking', coarse_grid_points=0)
     assert r.success, r.message
