@@ -65,7 +65,7 @@ def parking(repeats: int) -> dict:
     variants = {'plain': {}, 'preconditioned': {'form': 'preconditioned'},
                 'plain, the flow alone (no coarse grid)': {'coarse_grid_points': 0},
                 "plain, from the paper's T_g = 10": {},
-                "plain, the flow alone from T_g = 10 (runs away, restarted)":
+                'plain, the flow alone from T_g = 10 (runs away, restarted)':
                     {'coarse_grid_points': 0}}
     for name, change in variants.items():
         reps = repeats if name == 'plain' else max(3, repeats // 5)
