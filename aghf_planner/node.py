@@ -5,12 +5,15 @@
 - on every successful plan, ``~/path`` (nav_msgs/Path) and ``~/control_trajectory``
   (aghf_interfaces/msg/ControlTrajectory), reliable and transient local, depth 1.
 
-The solve runs off the executor's threads: one worker thread takes the requests in turn and hands
-each to the solver process (:mod:`aghf_planner.solver_process`), so the node keeps answering while
-it plans, and a plan that overruns its time limit or ignores a cancel (in a step the core cannot
-interrupt) is killed with its process instead of keeping the node busy. A request that finds the
-planner busy is answered BUSY at once (``busy_policy: reject``) or waits in a bounded queue
-(``queue``). Requests become problems, and results answers, only through :mod:`msg_adapters`.
+As ros2/examples' queueing action server and Nav2's planner server: the callbacks are
+coroutines on one SingleThreadedExecutor that never block it. An admitted request goes into a
+bounded ``collections.deque`` and its callback awaits the future that the one worker thread
+completes; the worker hands each request to the solver process
+(:mod:`aghf_planner.solver_process`), so a plan that overruns its time limit or ignores a cancel
+(in a step the core cannot interrupt) is killed with its process instead of keeping the node
+busy. A request that finds the planner busy is answered BUSY at once (``busy_policy: reject``)
+or waits in the queue (``queue``). Requests become problems, and results answers, only through
+:mod:`msg_adapters`.
 
 Run: ``aghf-planner-node`` or ``python -m aghf_planner.node [--ros-args -p name:=value ...]``.
 """
@@ -23,13 +26,14 @@ import sys
 import threading
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
 import rclpy
 import yaml
+from action_msgs.srv import CancelGoal
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import (
@@ -41,11 +45,16 @@ from rcl_interfaces.msg import (
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import (
+    ExternalShutdownException,
+    ShutdownException,
+    SingleThreadedExecutor,
+    TimeoutException,
+)
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.msg import ControlTrajectory
@@ -53,7 +62,7 @@ from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
 from aghf_planner.problem import Limits
 from aghf_planner.result import PlanResult, PlanStatus, Snapshot
-from aghf_planner.solver_process import SolverProcess
+from aghf_planner.solver_process import START_TIMEOUT, SolverProcess
 from msg_adapters import (
     ErrorCode,
     PlanJob,
@@ -69,15 +78,10 @@ from msg_adapters import (
 
 NODE_NAME = 'aghf_planner'
 BUSY_POLICIES = ('reject', 'queue')
-# Executor threads beyond the ones a full queue can keep waiting: for cancels, BUSY answers,
-# goal requests and parameter services.
-SPARE_THREADS = 4
 # The signals that stop the node (each answers everything in flight first).
 STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
 # Seconds between two checks of the stop flag while spinning.
 SPIN_PERIOD = 0.05
-# Seconds a waiting request looks again at its goal's cancel flag (cancelled while queued).
-QUEUE_POLL = 0.05
 # Seconds the node spins on at shutdown for the answers to go out (they are CANCELLED at once).
 DRAIN_TIMEOUT = 0.3
 # Depth of the request queues of the service and the action's goal, cancel and result services:
@@ -86,6 +90,8 @@ DRAIN_TIMEOUT = 0.3
 REQUEST_DEPTH = 1000
 # Characters of a request's own text (its system name) that go into one log line.
 LOG_ECHO = 120
+SHUTTING_DOWN = 'cancelled: the planner node is shutting down'
+NOT_STARTED = 'cancelled before planning began'
 
 LATCHED = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -186,57 +192,17 @@ class Settings:
         return 1 + (self.queue_size if self.busy_policy == 'queue' else 0)
 
 
-class Admission:
-    """Counts the requests admitted (planning or queued) against the capacity."""
+@dataclass(eq=False)
+class Job:
+    """An admitted request: what to plan, for which goal (None: a service call), and the future
+    that the worker (or a cancel, or shutdown) completes with its answer."""
 
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._admitted = 0
-
-    def try_admit(self, capacity: int) -> bool:
-        with self._lock:
-            if self._admitted >= capacity:
-                return False
-            self._admitted += 1
-            return True
-
-    def release(self) -> None:
-        with self._lock:
-            self._admitted -= 1
-
-
-class InFlight:
-    """Counts the requests and goals not answered yet, so that shutdown can wait for them."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._count = 0
-
-    def enter(self) -> None:
-        with self._lock:
-            self._count += 1
-
-    def leave(self) -> None:
-        with self._lock:
-            self._count -= 1
-
-    @property
-    def count(self) -> int:
-        with self._lock:
-            return self._count
-
-
-class Stopping(Exception):
-    """The node shuts down while the request waits: it is answered CANCELLED."""
-
-
-@dataclass
-class Outcome:
-    """What the worker thread hands back: the result, the recording and any warnings."""
-
-    result: PlanResult
-    recording: str
-    warnings: list[str]
+    plan: PlanJob
+    settings: Settings
+    answer_type: type
+    goal: Any
+    t0: float
+    done: Future = field(default_factory=Future)
 
 
 class PlannerNode(Node):
@@ -249,12 +215,13 @@ class PlannerNode(Node):
             self.declare_parameter(
                 name, default, ParameterDescriptor(description=description, **extras)
             )
-        self._stopping = threading.Event()
-        self._stopped = Future()  # done at shutdown: every waiting request wakes at once
-        self._admission = Admission()
-        self._in_flight = InFlight()
-        self._solver = ThreadPoolExecutor(max_workers=1, thread_name_prefix='aghf_solver')
-        self._solver.submit(lambda: None)  # its thread now, not at the first plan: see main()
+        # The queue, the running job, the admitted count and the stop flag, under one lock.
+        self._lock = threading.Condition()
+        self._queue: deque[Job] = deque()
+        self._running: Job | None = None
+        self._admitted = 0  # queued, running, and goals accepted but not yet queued
+        self._stopping = False
+        self._cancelling: Future | None = None  # the node's own cancel of its goals, at shutdown
         self._process = SolverProcess(log=self.get_logger().info)
         self._path_pub = self.create_publisher(PathMsg, '~/path', LATCHED)
         self._trajectory_pub = self.create_publisher(
@@ -277,20 +244,23 @@ class PlannerNode(Node):
             # plans in memory (+33 kB per 30-point plan measured; a 2000-point one holds more).
             result_timeout=self.get_parameter('result_timeout').value,
         )
+        # At shutdown the node cancels its own goals as a client would (all goals: an empty
+        # CancelGoal request), so that they end CANCELED: rclpy's goal handle reaches CANCELED
+        # only from CANCELING, which only its cancel service enters.
+        self._cancel_client = self.create_client(
+            CancelGoal, self.resolve_topic_name('~/plan_motion') + '/_action/cancel_goal',
+            callback_group=group)
         self._latest_map = None  # issue 13: the map_topic's latest grid
         map_topic = self.get_parameter('map_topic').value
         if map_topic:
             self._map_sub = self.create_subscription(
                 OccupancyGrid, map_topic, self._on_map, LATCHED, callback_group=group)
+        self._worker = threading.Thread(target=self._work, name='aghf_worker', daemon=True)
+        self._worker.start()
         self.get_logger().info(
             f'ready: service {self._service.service_name}, action '
             f'{self.resolve_topic_name("~/plan_motion")}'
         )
-
-    @property
-    def executor_threads(self) -> int:
-        """Threads a MultiThreadedExecutor needs so that a full queue blocks nobody."""
-        return self.get_parameter('queue_size').value + 1 + SPARE_THREADS
 
     # --- parameters ----------------------------------------------------------------------------
     def _check_parameters(self, parameters) -> SetParametersResult:
@@ -340,117 +310,151 @@ class PlannerNode(Node):
         request.map = self._latest_map
         return job_from_request(request, settings.defaults, settings.limits, settings.wire)
 
-    # --- service and action callbacks ------------------------------------------------------------
-    def _on_plan(self, request, response):
-        self._in_flight.enter()
-        try:
-            return self._serve(request, response, admitted=False)
-        finally:
-            self._in_flight.leave()
+    # --- service and action callbacks (coroutines: they await, never block) ---------------------
+    async def _on_plan(self, request, response):
+        return await self._serve(request, type(response), None)
 
     def _on_goal(self, goal_request) -> GoalResponse:
-        # The goal takes its place here; _serve releases it. It is in flight until _on_execute
-        # has answered it.
-        if self._stopping.is_set() or not self._admission.try_admit(self._settings().capacity):
+        # The goal takes its place here; its answer (or its refusal in _serve) gives it back.
+        if not self._admit(self._settings().capacity):
             self.get_logger().warning(
                 f'goal for {echo(goal_request.system or "a defined system")!r} rejected: '
-                + ('the node is shutting down' if self._stopping.is_set() else 'busy'))
+                + ('the node is shutting down' if self._stopping else 'busy'))
             return GoalResponse.REJECT
-        self._in_flight.enter()
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
+        """Accept; a goal still in the queue leaves it at once, answered CANCELLED (rclpy then
+        moves it to CANCELING, and _on_execute ends it CANCELED)."""
+        with self._lock:
+            job = next((j for j in self._queue if j.goal == goal_handle), None)
+            if job is not None:
+                self._queue.remove(job)
+        if job is not None:
+            self._finish(job, self._error(job, ErrorCode.CANCELLED, NOT_STARTED))
         return CancelResponse.ACCEPT
 
-    def _on_execute(self, goal_handle):
-        try:
-            result = self._serve(goal_handle.request, PlanMotionAction.Result(), admitted=True,
-                                 goal_handle=goal_handle)
-            if result.error_code == ErrorCode.NONE:
-                goal_handle.succeed()
-            elif result.error_code == ErrorCode.CANCELLED:
-                _cancel_goal(goal_handle)
-            else:
+    async def _on_execute(self, goal_handle):
+        answer = await self._serve(goal_handle.request, PlanMotionAction.Result, goal_handle)
+        if answer.error_code == ErrorCode.NONE:
+            goal_handle.succeed()
+        elif answer.error_code != ErrorCode.CANCELLED:
+            goal_handle.abort()
+        else:
+            if not goal_handle.is_cancel_requested and self._cancelling is not None:
+                await self._cancelling  # shutdown: the node's own cancel of every goal
+            if goal_handle.is_cancel_requested:
+                goal_handle.canceled()
+            else:  # the cancel service was not reachable: the result still says CANCELLED
                 goal_handle.abort()
-            return result
-        finally:
-            self._in_flight.leave()
+        return answer
 
-    # --- one request, service or action ----------------------------------------------------------
-    def _serve(self, request, answer, *, admitted: bool, goal_handle=None):
-        """Validate, plan in the worker thread and fill ``answer``; never raises.
+    async def _serve(self, request, answer_type: type, goal_handle):
+        """Validate, queue and await the answer of one request or goal; never raises.
 
-        ``admitted``: the request already holds its place (an accepted goal); it is released
-        here either way.
+        A goal holds its place since _on_goal; a service call takes one here (or is BUSY).
         """
         t0 = time.monotonic()
         kind = 'goal' if goal_handle is not None else 'request'
-        held = admitted
         try:
             settings = self._settings()
-            job = self._job(request, settings)
-            if not held:
-                held = not self._stopping.is_set() and self._admission.try_admit(
-                    settings.capacity)
-                if not held:
-                    return fill_error(answer, ErrorCode.BUSY, self._busy_message(settings))
-            self.get_logger().info(
-                f'{kind} {job.problem.system.name} admitted: {job.problem.solver.grid_points} '
-                f'grid points, timeout {job.timeout:g} s')
-            future = self._solver.submit(self._solve, job, settings, goal_handle, t0)
-            outcome = self._await(future, goal_handle)
-            return self._answer(answer, job, outcome, kind)
-        except Stopping:  # planning or queued when the node shut down
-            return fill_error(answer, ErrorCode.CANCELLED,
-                              'cancelled: the planner node is shutting down',
-                              planning_time=time.monotonic() - t0)
-        except CancelledError:  # a goal cancelled while it waited its turn: it never started
-            return fill_error(answer, ErrorCode.CANCELLED, 'cancelled before planning began',
-                              planning_time=time.monotonic() - t0)
+            job = Job(self._job(request, settings), settings, answer_type, goal_handle, t0)
         except ProblemError as exc:
             self.get_logger().warning(f'{kind} rejected: {exc}')
-            return fill_error(answer, exc, planning_time=time.monotonic() - t0)
+            return self._refuse(goal_handle, fill_error(answer_type(), exc,
+                                                        planning_time=time.monotonic() - t0))
         except Exception as exc:  # the last resort: log the trace, answer, stay up
             self.get_logger().error(f'{kind} failed unexpectedly:\n{traceback.format_exc()}')
-            return fill_error(answer, ErrorCode.SOLVER_FAILED, f'internal error: {exc}',
-                              planning_time=time.monotonic() - t0)
-        finally:
-            if held:
-                self._admission.release()
+            return self._refuse(goal_handle, fill_error(
+                answer_type(), ErrorCode.SOLVER_FAILED, f'internal error: {exc}',
+                planning_time=time.monotonic() - t0))
+        with self._lock:
+            if goal_handle is None and not self._admit(settings.capacity):
+                return fill_error(answer_type(), ErrorCode.BUSY, self._busy_message(settings))
+            if self._stopping:  # a goal accepted just before the stop
+                self._admitted -= 1
+                return self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN)
+            self._queue.append(job)
+            self._lock.notify()
+        self.get_logger().info(
+            f'{kind} {job.plan.problem.system.name} admitted: '
+            f'{job.plan.problem.solver.grid_points} grid points, timeout {job.plan.timeout:g} s')
+        return await job.done
 
-    def _await(self, future: Future, goal_handle) -> Outcome:
-        """The outcome of ``future``; Stopping once the node shuts down, CancelledError when the
-        goal is cancelled before its plan started (it is taken off the queue)."""
-        while True:
-            wait((future, self._stopped), timeout=QUEUE_POLL, return_when=FIRST_COMPLETED)
-            # Stop first: the running plan's process is killed then, and its outcome says so.
-            if self._stopped.done():
-                future.cancel()
-                raise Stopping
-            if future.done():
-                return future.result()
-            if goal_handle is not None and goal_handle.is_cancel_requested and future.cancel():
-                raise CancelledError
+    # --- admission -------------------------------------------------------------------------------
+    def _admit(self, capacity: int) -> bool:
+        """Take a place (the lock may be held already: it is reentrant)."""
+        with self._lock:
+            if self._stopping or self._admitted >= capacity:
+                return False
+            self._admitted += 1
+            return True
+
+    def _refuse(self, goal_handle, answer):
+        """A request that never reached the queue: a goal gives its place back."""
+        if goal_handle is not None:
+            with self._lock:
+                self._admitted -= 1
+        return answer
+
+    def _finish(self, job: Job, answer) -> bool:
+        """Complete ``job`` with ``answer`` and free its place, unless it has its answer
+        already (the first wins: the worker, a cancel in the queue, or shutdown)."""
+        with self._lock:
+            if job.done.done():
+                return False
+            job.done.set_result(answer)
+            self._admitted -= 1
+        executor = self.executor
+        if executor is not None:
+            executor.wake()  # the awaiting callback runs on
+        return True
+
+    def _error(self, job: Job, code: ErrorCode, message: str):
+        return fill_error(job.answer_type(), code, message,
+                          planning_time=time.monotonic() - job.t0)
 
     def _busy_message(self, settings: Settings) -> str:
-        if self._stopping.is_set():
+        if self._stopping:
             return 'busy: the planner node is shutting down'
         return (f'busy: a plan is running (busy_policy {settings.busy_policy}, at most '
                 f'{settings.capacity} admitted); try again later')
 
-    def _answer(self, answer, job: PlanJob, outcome: Outcome, kind: str):
-        """Fill ``answer`` from the plan, log it, and publish the plan when it succeeded."""
-        fill_answer(
-            answer, outcome.result,
-            pose_map=job.problem.system.pose_map(),
-            frame_id=job.frame_id,
+    # --- the worker thread -----------------------------------------------------------------------
+    def _work(self) -> None:
+        """Take the queued jobs in turn until the node stops."""
+        try:  # the built-in models derived before the first request (it logs 'ready')
+            self._process.wait_ready(START_TIMEOUT, lambda: self._stopping)
+        except (EOFError, OSError):
+            pass  # it died starting: the first plan starts another and says so
+        while True:
+            with self._lock:
+                self._lock.wait_for(lambda: self._queue or self._stopping)
+                if self._stopping:
+                    return
+                job = self._running = self._queue.popleft()
+            try:
+                answer = self._answer(job, *self._solve(job))
+            except Exception as exc:  # the last resort: log the trace, answer, stay up
+                self.get_logger().error(f'plan failed unexpectedly:\n{traceback.format_exc()}')
+                answer = self._error(job, ErrorCode.SOLVER_FAILED, f'internal error: {exc}')
+            with self._lock:
+                self._running = None
+            self._finish(job, answer)
+
+    def _answer(self, job: Job, result: PlanResult, recording: str, warnings: list[str]):
+        """The answer to ``job`` from its plan, logged; the plan published when it succeeded."""
+        answer = fill_answer(
+            job.answer_type(), result,
+            pose_map=job.plan.problem.system.pose_map(),
+            frame_id=job.plan.frame_id,
             stamp=self.get_clock().now().to_msg(),
-            warnings=outcome.warnings,
-            recording=outcome.recording,
+            warnings=warnings,
+            recording=recording,
         )
-        result = outcome.result
         self.get_logger().info(
-            f'{kind} {job.problem.system.name}: {error_name(answer.error_code)} '
+            f'{"goal" if job.goal is not None else "request"} {job.plan.problem.system.name}: '
+            f'{error_name(answer.error_code)} '
             f'(T = {result.terminal_time:.4g}, E = {result.energy:.4g}, '
             f'endpoint error = {result.endpoint_error:.3g}, {result.solve_seconds:.3f} s)'
             + (f': {answer.error_msg}' if answer.error_msg else '')
@@ -460,31 +464,31 @@ class PlannerNode(Node):
             self._trajectory_pub.publish(answer.controls)
         return answer
 
-    # --- the worker thread -----------------------------------------------------------------------
-    def _solve(self, job: PlanJob, settings: Settings, goal_handle, t0: float) -> Outcome:
-        """Plan ``job`` (in the solver thread), feeding the action and the recorder.
+    def _solve(self, job: Job) -> tuple[PlanResult, str, list[str]]:
+        """Plan ``job`` in the solver process, feeding the action and the recorder: the result,
+        the recording's path and any warnings.
 
         Action feedback: the first and the last snapshot always, those in between at most one
         per ``feedback_period``, so that a client's progress ends at the final s.
         """
+        goal_handle, settings = job.goal, job.settings
+
         def should_stop() -> bool:
-            return self._stopping.is_set() or (
-                goal_handle is not None and goal_handle.is_cancel_requested
-            )
+            return self._stopping or (goal_handle is not None and goal_handle.is_cancel_requested)
 
         if should_stop():  # cancelled (or shut down) just as its turn came: never started
-            return Outcome(PlanResult(success=False, status=PlanStatus.CANCELLED,
-                                      message='cancelled before planning began'), '', [])
+            return PlanResult(success=False, status=PlanStatus.CANCELLED,
+                              message=NOT_STARTED), '', []
         warnings: list[str] = []
         recorder, recording = None, ''
-        if job.record or settings.record_by_default:
-            recorder, recording = self._open_recorder(job, settings, warnings)
+        if job.plan.record or settings.record_by_default:
+            recorder, recording = self._open_recorder(job.plan, settings, warnings)
         last_feedback = -float('inf')
         unsent: Snapshot | None = None
 
         def publish(snapshot: Snapshot, now: float) -> None:
             goal_handle.publish_feedback(
-                feedback_from_snapshot(snapshot, now - t0, PlanMotionAction.Feedback))
+                feedback_from_snapshot(snapshot, now - job.t0, PlanMotionAction.Feedback))
 
         def on_snapshot(snapshot: Snapshot) -> None:
             nonlocal recorder, recording, last_feedback, unsent
@@ -503,9 +507,10 @@ class PlannerNode(Node):
                 unsent = snapshot
 
         wants_snapshots = recorder is not None or goal_handle is not None
-        result = self._process.plan(job.problem, timeout=job.timeout, should_stop=should_stop,
+        result = self._process.plan(job.plan.problem, timeout=job.plan.timeout,
+                                    should_stop=should_stop,
                                     on_snapshot=on_snapshot if wants_snapshots else None)
-        if unsent is not None and not self._stopping.is_set():
+        if unsent is not None and not self._stopping:
             publish(unsent, time.monotonic())  # the last snapshot, at the final s
         if recorder is not None:
             try:
@@ -515,7 +520,7 @@ class PlannerNode(Node):
             finally:
                 if recorder is not None:
                     recorder.close()
-        return Outcome(result, recording, warnings)
+        return result, recording, warnings
 
     def _open_recorder(self, job: PlanJob, settings: Settings, warnings: list[str]):
         """A FlowRecorder for ``job``, or None with a warning; never fails the plan."""
@@ -550,29 +555,21 @@ class PlannerNode(Node):
 
     # --- shutdown ------------------------------------------------------------------------------
     def stop(self) -> None:
-        """Refuse new requests, wake every waiting one (they answer CANCELLED at once, the
-        running plan and the queued alike), drop the queue and kill the solver process (a plan
-        has nothing worth a grace); idempotent and quick."""
-        self._stopping.set()
-        if not self._stopped.done():
-            self._stopped.set_result(None)
-        self._solver.shutdown(wait=False, cancel_futures=True)
+        """Refuse new requests, answer every admitted one CANCELLED (the running plan and the
+        queued alike), cancel the goals, kill the solver process (a plan has nothing worth a
+        grace); idempotent and quick. :meth:`drain` then sends the answers."""
+        with self._lock:
+            if self._stopping:
+                return
+            self._stopping = True
+            jobs = [*self._queue, *([self._running] if self._running is not None else [])]
+            self._queue.clear()
+            self._lock.notify_all()
+        for job in jobs:
+            self._finish(job, self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN))
+        if self._cancel_client.service_is_ready():
+            self._cancelling = self._cancel_client.call_async(CancelGoal.Request())
         self._process.close(grace=0.0)
-
-    def drain(self, executor, timeout: float = DRAIN_TIMEOUT) -> bool:
-        """After :meth:`stop`: spin ``executor`` until every request and goal in flight has its
-        answer sent (at most ``timeout`` s); True if all have.
-
-        An answer goes out after its callback returns, in the task that ran it (a goal's result
-        in its execution task): the tasks must have finished too, or destroying the node would
-        cut the sending off ('Failed to send result response').
-        """
-        deadline = time.monotonic() + timeout
-        while self._in_flight.count > 0 or _tasks_pending(executor):
-            if time.monotonic() > deadline:
-                return False
-            executor.spin_once(timeout_sec=0.01)
-        return True
 
     def destroy_node(self) -> None:
         self.stop()
@@ -580,52 +577,24 @@ class PlannerNode(Node):
         super().destroy_node()
 
 
-def _tasks_pending(executor) -> bool:
-    """True while a task of ``executor`` (a callback, a goal's execution) has not finished.
-
-    Reads the executor's task list (private in rclpy Jazzy); with an rclpy without it, False.
-    """
-    tasks, lock = getattr(executor, '_tasks', None), getattr(executor, '_tasks_lock', None)
-    if tasks is None or lock is None:
-        return False
-    with lock:
-        return any(not task.done() for task, *_ in tasks)
-
-
-def _cancel_goal(goal_handle) -> None:
-    """End a goal CANCELED, also one that no client asked to cancel (the node shuts down).
-
-    rclpy's goal handle only takes CANCELED from CANCELING, which only a client's cancel request
-    reaches; the same CANCEL_GOAL event rclpy sends then is sent here first (its private
-    ``_update_state``). With an rclpy that lacks it, the goal is aborted (its result still says
-    CANCELLED).
-    """
-    if not goal_handle.is_cancel_requested:
+def drain(executor: SingleThreadedExecutor, timeout: float = DRAIN_TIMEOUT) -> bool:
+    """After :meth:`PlannerNode.stop`: run the executor's callbacks and tasks until none is
+    ready or waiting (every answer sent: a goal's result goes out in a task of its own after
+    its callback), at most ``timeout`` s; True if it got there."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ran = False
         try:
-            goal_handle._update_state(_rclpy.GoalEvent.CANCEL_GOAL)
-        except (AttributeError, RuntimeError):
-            goal_handle.abort()
-            return
-    goal_handle.canceled()
-
-
-def start_all_threads(executor: MultiThreadedExecutor, count: int) -> None:
-    """Start the executor's ``count`` worker threads now.
-
-    rclpy's pool starts a thread whenever none is idle, up to ``count``, and never ends one, so
-    the node's thread count would creep up with the concurrency it has seen. Started up front, the
-    count is constant from the start: growth is a leak. (Uses the pool's private attribute; with
-    another rclpy, nothing is done.)
-    """
-    pool = getattr(executor, '_executor', None)
-    if not isinstance(pool, ThreadPoolExecutor):
-        return
-    barrier = threading.Barrier(count)  # each task waits for all: no thread is idle until then
-    for future in [pool.submit(barrier.wait, 10.0) for _ in range(count)]:
-        try:
-            future.result(timeout=15.0)
-        except (threading.BrokenBarrierError, TimeoutError):
+            while True:  # one round: what is ready now, the tasks in progress included
+                handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0)
+                handler()
+                ran = True
+        except (TimeoutException, ShutdownException, ExternalShutdownException):
             pass
+        if not ran:
+            return True
+        time.sleep(0.001)
+    return False
 
 
 def main(args: list[str] | None = None) -> NoReturn:
@@ -642,28 +611,27 @@ def main(args: list[str] | None = None) -> NoReturn:
 
 
 def run(args: list[str] | None = None) -> int:
-    """Spin the node on a MultiThreadedExecutor until SIGINT or SIGTERM; the exit code.
+    """Spin the node until SIGINT or SIGTERM; the exit code.
 
     SIGINT and SIGTERM set a stop flag that the spin loop checks every ``SPIN_PERIOD``: rclpy's
     own signal handler (Jazzy 7.1) now and then fails to wake a spinning executor, which left
     the node running after SIGINT. At the stop every request and goal in flight is answered
-    CANCELLED (:meth:`PlannerNode.stop`, :meth:`PlannerNode.drain`) before the node goes.
+    CANCELLED (:meth:`PlannerNode.stop`, :func:`drain`) before the node goes.
     """
     stop = threading.Event()
     for signum in STOP_SIGNALS:
         signal.signal(signum, lambda *_: stop.set())
-    # Every thread started from here on (DDS's, the executor's, the solver's) inherits a mask
-    # that blocks the stop signals, so they reach the main thread only: delivered to a DDS
-    # thread, a signal interrupts its system call, and now and then the answers sent at the
-    # stop were lost ('Failed to send result response').
+    # Every thread started from here on (DDS's, the worker) inherits a mask that blocks the
+    # stop signals, so they reach the main thread only: delivered to a DDS thread, a signal
+    # interrupts its system call, and now and then the answers sent at the stop were lost
+    # ('Failed to send result response').
     signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     node = executor = None
     code = 0
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = PlannerNode()
-        executor = MultiThreadedExecutor(num_threads=node.executor_threads)
-        start_all_threads(executor, node.executor_threads)
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
         while rclpy.ok() and not stop.is_set():
@@ -677,7 +645,7 @@ def run(args: list[str] | None = None) -> int:
         if node is not None:
             node.stop()
             if executor is not None:
-                node.drain(executor)
+                drain(executor)
         if executor is not None:
             executor.shutdown()
         if node is not None:

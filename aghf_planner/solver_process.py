@@ -11,29 +11,26 @@ to shut down. Run here, it is killed: the node answers TIMEOUT or CANCELLED a sh
 solver process that dies (a crash, the OOM killer) is an answer too (SOLVER_FAILED), never a
 hang.
 
-Protocol over private pipes, length-prefixed pickles (both ends are this module):
-
-- child -> parent (its stdout): ``('ready', pid)`` once, then for each plan any number of
-  ``('snapshot', seq, Snapshot)`` and one ``('result', seq, PlanResult)``;
-- parent -> child (its stdin): ``('plan', seq, problem, timeout, want_snapshots)``; EOF ends it;
-- parent -> child (the cancel pipe): ``seq`` as 8 bytes, asking plan ``seq`` to stop.
-
-No ROS here: the child imports only the core.
+A :class:`multiprocessing.Process` of the ``spawn`` context (a fresh interpreter: forking a
+process that runs DDS threads is unsafe), talking over a :func:`multiprocessing.Pipe`:
+``('ready', pid)`` once its built-in models are derived, then for each plan sent
+``(problem, timeout, want_snapshots)`` any number of ``('snapshot', Snapshot)`` and one
+``('result', PlanResult)``. The cancel flag is a shared boolean (``RawValue``; a
+``multiprocessing.Event`` would start a resource-tracker process beside it). No ROS here: the
+child plans with the core only.
 """
 
 from __future__ import annotations
 
 import ctypes
+import multiprocessing
 import os
-import pickle
-import select
 import signal
-import struct
-import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable
+from multiprocessing.connection import wait
 from typing import Any
 
 from .result import PlanResult, PlanStatus, Snapshot
@@ -48,57 +45,8 @@ RECYCLE_RSS_BYTES = 2 << 30
 """A solver process whose resident memory grew over this after a plan is replaced (2 GiB)."""
 
 POLL_PERIOD = 0.05
-_HEADER = struct.Struct('>Q')
-_SEQ = struct.Struct('>q')
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def _send(fd: int, message: Any) -> None:
-    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-    view = memoryview(_HEADER.pack(len(data)) + data)
-    while view:
-        written = os.write(fd, view)
-        view = view[written:]
-
-
-class _Reader:
-    """Length-prefixed pickles from a pipe, with a timeout per read."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-        self._buffer = bytearray()
-        os.set_blocking(fd, False)
-
-    def _frame(self) -> Any:
-        if len(self._buffer) < _HEADER.size:
-            return None
-        (size,) = _HEADER.unpack_from(self._buffer)
-        if len(self._buffer) < _HEADER.size + size:
-            return None
-        data = bytes(self._buffer[_HEADER.size:_HEADER.size + size])
-        del self._buffer[:_HEADER.size + size]
-        return pickle.loads(data)
-
-    def read(self, timeout: float) -> Any:
-        """The next message, None if none came within ``timeout`` s; EOFError at end of pipe."""
-        deadline = time.monotonic() + timeout
-        while True:
-            message = self._frame()
-            if message is not None:
-                return message
-            remaining = deadline - time.monotonic()
-            if remaining < 0:
-                return None
-            ready, _, _ = select.select([self.fd], [], [], remaining)
-            if not ready:
-                return None
-            try:
-                chunk = os.read(self.fd, 1 << 20)
-            except BlockingIOError:
-                continue
-            if not chunk:
-                raise EOFError('the solver process closed its pipe')
-            self._buffer += chunk
+_CONTEXT = multiprocessing.get_context('spawn')
 
 
 def _stopped(status: PlanStatus, message: str, t0: float) -> PlanResult:
@@ -120,8 +68,8 @@ def _rss_bytes(pid: int) -> int:
 class SolverProcess:
     """One child process that plans one problem at a time (callers serialise :meth:`plan`).
 
-    ``log`` gets one-line notes (started, killed, died). The process is started at once, so it
-    imports the core while the node starts up.
+    ``log`` gets one-line notes (started, ready, killed, died). The process is started at once,
+    so it imports the core and derives the built-in models while the node starts up.
     """
 
     def __init__(self, log: Callable[[str], None] = lambda _text: None,
@@ -129,12 +77,11 @@ class SolverProcess:
         self._log = log
         self._grace = kill_grace
         self._lock = threading.Lock()
-        self._proc: subprocess.Popen | None = None
-        self._reader: _Reader | None = None
-        self._cancel_w = -1
+        self._cancel = _CONTEXT.RawValue(ctypes.c_bool, False)
+        self._proc: multiprocessing.process.BaseProcess | None = None
+        self._conn: multiprocessing.connection.Connection | None = None
         self._ready = False
         self._closed = False
-        self._seq = 0
         self.started = 0
         self.start()
         _warm_up_parent()
@@ -149,58 +96,42 @@ class SolverProcess:
     def start(self) -> None:
         """Start the process unless one is running (or :meth:`close` was called)."""
         with self._lock:
-            if self._closed or (self._proc is not None and self._proc.poll() is None):
+            if self._closed or (self._proc is not None and self._proc.is_alive()):
                 return
             self._discard_locked()
-            cancel_r, cancel_w = os.pipe()
-            try:
-                self._proc = subprocess.Popen(
-                    [sys.executable, '-m', 'aghf_planner.solver_process', str(cancel_r)],
-                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(cancel_r,),
-                    close_fds=True,
-                )
-            finally:
-                os.close(cancel_r)
-            os.set_blocking(cancel_w, False)
-            self._cancel_w = cancel_w
-            self._reader = _Reader(self._proc.stdout.fileno())
-            self._ready = False
+            ours, theirs = _CONTEXT.Pipe()
+            proc = _CONTEXT.Process(target=_serve, args=(theirs, self._cancel),
+                                    name='aghf_solver', daemon=True)
+            proc.start()
+            theirs.close()  # the child's end: now only the child holds it (EOF when it dies)
+            self._proc, self._conn, self._ready = proc, ours, False
             self.started += 1
-            self._log(f'solver process {self._proc.pid} started')
+        self._log(f'solver process {proc.pid} started')
 
     def close(self, grace: float | None = None) -> None:
-        """End the process: EOF on its stdin, then SIGKILL after ``grace`` s (default: the kill
-        grace; 0 kills at once, as the node does at shutdown); idempotent."""
+        """End the process: ask it to finish, SIGKILL after ``grace`` s (default: the kill grace;
+        0 kills at once, from any thread, also while another one plans); idempotent."""
         with self._lock:
             self._closed = True
-            proc = self._proc
+            proc, conn = self._proc, self._conn
             if proc is None:
                 return
-            try:
-                proc.stdin.close()
-            except OSError:
-                pass
-            try:
-                proc.wait(timeout=self._grace if grace is None else grace)
-            except subprocess.TimeoutExpired:
+            if grace != 0.0:
+                conn.close()  # EOF: the child ends its loop
+                proc.join(self._grace if grace is None else grace)
+            if proc.is_alive():
                 proc.kill()
-                proc.wait()
-            self._discard_locked()
+            proc.join()
 
     def _discard_locked(self) -> None:
-        proc, self._proc, self._reader = self._proc, None, None
-        if self._cancel_w >= 0:
-            os.close(self._cancel_w)
-            self._cancel_w = -1
+        proc, conn, self._proc, self._conn = self._proc, self._conn, None, None
+        if conn is not None:
+            conn.close()
         if proc is not None:
-            if proc.poll() is None:
+            if proc.is_alive():
                 proc.kill()
-            proc.wait()
-            for pipe in (proc.stdin, proc.stdout):
-                try:
-                    pipe.close()
-                except OSError:
-                    pass
+            proc.join()
+            proc.close()
 
     def _kill(self, why: str) -> None:
         with self._lock:
@@ -211,19 +142,42 @@ class SolverProcess:
 
     def _died(self) -> str:
         with self._lock:
-            proc, code = self._proc, None
+            proc = self._proc
+            code = None
             if proc is not None:
-                try:
-                    code = proc.wait(timeout=self._grace)
-                except subprocess.TimeoutExpired:  # closed its pipe but lives on: end it
-                    proc.kill()
-                    code = proc.wait()
+                proc.join(self._grace)  # closed its pipe: it is ending (or ends at the kill)
+                code = proc.exitcode
             self._discard_locked()
         how = f'killed by signal {-code}' if code is not None and code < 0 else f'exit {code}'
         if not self._closed:  # after close() its end is no news
             self._log(f'solver process died ({how})')
         self.start()
         return how
+
+    def _receive(self, timeout: float) -> Any:
+        """The next message, None if none came within ``timeout`` s; EOFError once the process
+        has ended."""
+        conn, proc = self._conn, self._proc
+        if conn is None or proc is None:
+            raise EOFError('the solver process was closed')
+        if not wait([conn, proc.sentinel], timeout):
+            return None
+        if conn.poll():
+            return conn.recv()
+        raise EOFError('the solver process ended')
+
+    def wait_ready(self, timeout: float, stop: Callable[[], bool] = lambda: False) -> bool:
+        """True once the process has said it is ready (models derived); False if ``timeout`` s
+        pass or ``stop()`` holds first (it goes on starting, for the next plan)."""
+        deadline = time.monotonic() + timeout
+        while not self._ready:
+            message = self._receive(POLL_PERIOD)
+            if message is not None and message[0] == 'ready':
+                self._ready = True
+                self._log(f'solver process {message[1]} ready')
+            elif stop() or time.monotonic() > deadline:
+                return False
+        return True
 
     # --- one plan ------------------------------------------------------------------------------
     def plan(self, problem: Any, *, timeout: float,
@@ -236,60 +190,46 @@ class SolverProcess:
         stop = should_stop or (lambda: False)
         self.start()
         try:
-            if not self._ready and not self._wait_ready(t0, deadline, stop):
+            if not self.wait_ready(min(timeout, START_TIMEOUT), stop):
                 if stop():
                     return _stopped(PlanStatus.CANCELLED, 'cancelled before planning began', t0)
-                return _stopped(PlanStatus.TIMEOUT, 'the time limit ran out while the solver '
-                                'process was starting', t0)
-            self._seq += 1
-            seq = self._seq
-            _send(self._proc.stdin.fileno(),
-                  ('plan', seq, problem, max(deadline - time.monotonic(), 1e-6),
-                   on_snapshot is not None))
-            return self._await_result(seq, t0, deadline, stop, on_snapshot)
-        except (EOFError, BrokenPipeError, ConnectionError) as exc:
+                if time.monotonic() > deadline:
+                    return _stopped(PlanStatus.TIMEOUT, 'the time limit ran out while the '
+                                    'solver process was starting', t0)
+                self._kill(f'not ready in {START_TIMEOUT:g} s')
+                return _stopped(PlanStatus.INTERNAL_ERROR, 'internal error: the solver process '
+                                f'did not start in {START_TIMEOUT:g} s', t0)
+            self._cancel.value = False
+            conn = self._conn
+            if conn is None:
+                raise EOFError('the solver process was closed')
+            conn.send((problem, max(deadline - time.monotonic(), 1e-6), on_snapshot is not None))
+            return self._await_result(t0, deadline, stop, on_snapshot)
+        except (EOFError, OSError) as exc:
             how = self._died()
             return _stopped(PlanStatus.INTERNAL_ERROR,
                             f'internal error: the solver process died ({how}: {exc})', t0)
 
-    def _wait_ready(self, t0: float, deadline: float, stop: Callable[[], bool]) -> bool:
-        while True:
-            message = self._reader.read(POLL_PERIOD)
-            if message is not None and message[0] == 'ready':
-                self._ready = True
-                return True
-            now = time.monotonic()
-            if stop() or now > deadline:
-                return False  # not ready yet: it goes on starting, for the next plan
-            if now - t0 > START_TIMEOUT:
-                self._kill(f'not ready in {START_TIMEOUT:g} s')
-                raise EOFError(f'the solver process did not start in {START_TIMEOUT:g} s')
-
-    def _await_result(self, seq: int, t0: float, deadline: float, stop: Callable[[], bool],
+    def _await_result(self, t0: float, deadline: float, stop: Callable[[], bool],
                       on_snapshot: Callable[[Snapshot], None] | None) -> PlanResult:
         cancelled_at = None
         while True:
-            message = self._reader.read(POLL_PERIOD)
-            if message is not None and message[1] == seq:
-                if message[0] == 'result':
-                    self._recycle_if_big()
-                    return message[2]
-                if message[0] == 'snapshot' and on_snapshot is not None:
-                    on_snapshot(message[2])
-                continue
+            message = self._receive(POLL_PERIOD)
+            if message is not None and message[0] == 'result':
+                self._recycle_if_big()
+                return message[1]
+            if message is not None and on_snapshot is not None:
+                on_snapshot(message[1])
             now = time.monotonic()
             if cancelled_at is None and stop():
                 cancelled_at = now
-                try:
-                    os.write(self._cancel_w, _SEQ.pack(seq))
-                except BlockingIOError:
-                    pass
+                self._cancel.value = True
             if cancelled_at is not None and now > cancelled_at + self._grace:
-                self._kill(f'plan {seq} ignored its cancel for {self._grace:g} s')
+                self._kill(f'its plan ignored a cancel for {self._grace:g} s')
                 return _stopped(PlanStatus.CANCELLED, 'cancelled (in a step the solver cannot '
                                 'interrupt: its process was stopped)', t0)
             if now > deadline + self._grace:
-                self._kill(f'plan {seq} overran its time limit by {self._grace:g} s')
+                self._kill(f'its plan overran its time limit by {self._grace:g} s')
                 return _stopped(
                     PlanStatus.TIMEOUT,
                     f'the time limit ran out ({deadline - t0:g} s) in a step the solver cannot '
@@ -335,54 +275,23 @@ def _warm_up() -> None:
         print(f'solver process: model warm-up failed: {exc}', file=sys.stderr)
 
 
-def _child(cancel_fd: int) -> int:
+def _serve(conn: multiprocessing.connection.Connection, cancel: Any) -> None:
+    """The child's loop: plan each problem received, until the node closes the pipe."""
     _die_with_parent()
     # Ctrl-C in a terminal reaches the whole process group: the node stops this process.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # The node's threads block its stop signals (aghf_planner.node.run); a child inherits that.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
-    # The pipes are the protocol's alone: stray output goes to stderr (the node's log).
-    inp, out = os.dup(0), os.dup(1)
-    os.dup2(2, 1)
-    devnull = os.open(os.devnull, os.O_RDONLY)
-    os.dup2(devnull, 0)
-    os.close(devnull)
-    os.set_blocking(cancel_fd, False)
     from .planner import plan
 
     _warm_up()
-    reader = _Reader(inp)
-    _send(out, ('ready', os.getpid()))
-    cancelled: set[int] = set()
-    while True:
-        try:
-            message = reader.read(3600.0)
-        except EOFError:
-            return 0
-        if message is None or message[0] != 'plan':
-            continue
-        _, seq, problem, timeout, snapshots = message
-        cancelled.difference_update({s for s in cancelled if s < seq})
-
-        def should_stop(seq=seq, cancelled=cancelled) -> bool:
-            try:
-                data = os.read(cancel_fd, 4096)
-            except BlockingIOError:
-                data = b''
-            for (s,) in _SEQ.iter_unpack(data[:len(data) - len(data) % _SEQ.size]):
-                cancelled.add(s)
-            return seq in cancelled
-
-        def on_snapshot(snapshot: Snapshot, seq=seq) -> None:
-            _send(out, ('snapshot', seq, snapshot))
-
-        result = plan(problem, on_snapshot=on_snapshot if snapshots else None,
-                      should_stop=should_stop, timeout=timeout)
-        _send(out, ('result', seq, result))
-
-
-if __name__ == '__main__':
     try:
-        raise SystemExit(_child(int(sys.argv[1])))
-    except (BrokenPipeError, KeyboardInterrupt):
-        raise SystemExit(0) from None
+        conn.send(('ready', os.getpid()))
+        while True:
+            problem, timeout, snapshots = conn.recv()
+            result = plan(problem, timeout=timeout, should_stop=lambda: cancel.value,
+                          on_snapshot=(lambda s: conn.send(('snapshot', s))) if snapshots
+                          else None)
+            conn.send(('result', result))
+    except (EOFError, BrokenPipeError):  # the node closed its end, or is gone
+        return

@@ -42,20 +42,6 @@ def _time_ns(stamp: Time) -> int:
     return int(stamp.sec) * NS + int(stamp.nanosec)
 
 
-def _time(ns: int) -> Time:
-    return Time(sec=ns // NS, nanosec=ns % NS)
-
-
-def _duration(seconds: float) -> Duration:
-    ns = _seconds_ns(seconds)
-    return Duration(sec=ns // NS, nanosec=ns % NS)
-
-
-def _seconds_ns(seconds: float) -> int:
-    """``seconds`` in integer nanoseconds (a Python int: exact, never wrapping)."""
-    return int(round(float(seconds) * NS))
-
-
 def unstampable(time: np.ndarray, stamp: Time) -> str:
     """Why a plan over ``time`` (true seconds) cannot be stamped from ``stamp``, or ''.
 
@@ -90,29 +76,47 @@ def quaternion_yaw(q: Quaternion) -> float:
     return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
 
 
+def _stamps(start_ns: int, time: np.ndarray) -> tuple[list[int], list[int]]:
+    """The seconds and nanoseconds of ``start_ns`` + each of ``time`` (s), in integer ns.
+
+    Rounded half to even; the sums stay far inside int64 for any plan :func:`unstampable`
+    lets through.
+    """
+    ns = start_ns + np.rint(np.asarray(time, dtype=float) * NS).astype(np.int64)
+    return (ns // NS).tolist(), (ns % NS).tolist()
+
+
 def path_from_result(result: PlanResult, pose_map: Mapping[str, str], frame_id: str,
                      stamp: Time) -> Path:
     """The integrated states as poses: ``pose_map`` says which states are x, y, z and yaw.
 
     A state the map does not name is 0 (no yaw: the identity rotation). Each pose is stamped
-    ``stamp`` plus its true time.
+    ``stamp`` plus its true time. The numbers come from numpy in bulk; each pose is one
+    message built with its defaults and filled in (the cheapest way rclpy offers).
     """
     path = Path()
     path.header.frame_id = frame_id
     path.header.stamp = stamp
-    index = {key: result.state_names.index(name) for key, name in pose_map.items()}
-    start_ns = _time_ns(stamp)
-    for t, x in zip(result.time, result.states, strict=True):
+    states = np.asarray(result.states, dtype=float).reshape(len(result.time), -1)
+    zeros = np.zeros(len(result.time))
+
+    def column(key: str) -> np.ndarray:
+        return states[:, result.state_names.index(pose_map[key])] if key in pose_map else zeros
+
+    half_yaw = column('yaw') / 2
+    secs, nanosecs = _stamps(_time_ns(stamp), result.time)
+    poses = []
+    for sec, nanosec, x, y, z, qz, qw in zip(
+            secs, nanosecs, *(column(key).tolist() for key in ('x', 'y', 'z')),
+            np.sin(half_yaw).tolist(), np.cos(half_yaw).tolist(), strict=True):
         pose = PoseStamped()
         pose.header.frame_id = frame_id
-        pose.header.stamp = _time(start_ns + _seconds_ns(t))
-        position = pose.pose.position
-        for key in ('x', 'y', 'z'):
-            if key in index:
-                setattr(position, key, float(x[index[key]]))
-        if 'yaw' in index:
-            pose.pose.orientation = yaw_quaternion(float(x[index['yaw']]))
-        path.poses.append(pose)
+        pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
+        position, orientation = pose.pose.position, pose.pose.orientation
+        position.x, position.y, position.z = x, y, z
+        orientation.z, orientation.w = qz, qw
+        poses.append(pose)
+    path.poses = poses
     return path
 
 
@@ -125,14 +129,15 @@ def trajectory_from_result(result: PlanResult, frame_id: str, stamp: Time) -> Co
     msg.state_names = list(result.state_names)
     msg.terminal_time = float(result.terminal_time)
     msg.energy = float(result.energy)
-    msg.points = [
-        ControlTrajectoryPoint(
-            time_from_start=_duration(float(t)),
-            controls=[float(v) for v in u],
-            states=[float(v) for v in x],
-        )
-        for t, u, x in zip(result.time, result.controls, result.states, strict=True)
-    ]
+    secs, nanosecs = _stamps(0, result.time)
+    points = []
+    controls = np.asarray(result.controls, dtype=float).tolist()
+    for sec, nanosec, u, x in zip(secs, nanosecs, controls,
+                                  np.asarray(result.states, dtype=float).tolist(), strict=True):
+        point = ControlTrajectoryPoint(controls=u, states=x)
+        point.time_from_start.sec, point.time_from_start.nanosec = sec, nanosec
+        points.append(point)
+    msg.points = points
     return msg
 
 

@@ -63,8 +63,13 @@ def proc_alive(pid: int) -> bool:
     return os.path.exists(f'/proc/{pid}/status')
 
 
+# multiprocessing's spawn starts this helper beside the processes it spawns: not a solver.
+RESOURCE_TRACKER = b'multiprocessing.resource_tracker'
+
+
 def child_pids(pid: int) -> list[int]:
-    """The pids whose parent is ``pid`` (the node's solver process)."""
+    """The pids whose parent is ``pid``: the node's solver process (multiprocessing's resource
+    tracker, which holds nothing of the node's, left out)."""
     found = []
     for entry in os.listdir('/proc'):
         if not entry.isdigit():
@@ -72,9 +77,11 @@ def child_pids(pid: int) -> list[int]:
         try:
             with open(f'/proc/{entry}/stat') as stat:
                 fields = stat.read().rsplit(')', 1)[1].split()
+            with open(f'/proc/{entry}/cmdline', 'rb') as cmdline:
+                helper = RESOURCE_TRACKER in cmdline.read()
         except OSError:
             continue
-        if int(fields[1]) == pid:
+        if int(fields[1]) == pid and not helper:
             found.append(int(entry))
     return sorted(found)
 
