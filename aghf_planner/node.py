@@ -379,7 +379,14 @@ class PlannerNode(Node):
         self.get_logger().info(
             f'{kind} {job.plan.problem.system.name} admitted: '
             f'{job.plan.problem.solver.grid_points} grid points, timeout {job.plan.timeout:g} s')
-        return await job.done
+        answer = await job.done
+        if answer.error_code == ErrorCode.NONE:  # after the answer, on this thread (no GIL race)
+            self.executor.create_task(self._publish, answer)
+        return answer
+
+    def _publish(self, answer) -> None:
+        self._path_pub.publish(answer.path)
+        self._trajectory_pub.publish(answer.controls)
 
     # --- admission -------------------------------------------------------------------------------
     def _admit(self, capacity: int) -> bool:
@@ -443,7 +450,7 @@ class PlannerNode(Node):
             self._finish(job, answer)
 
     def _answer(self, job: Job, result: PlanResult, recording: str, warnings: list[str]):
-        """The answer to ``job`` from its plan, logged; the plan published when it succeeded."""
+        """The answer to ``job`` from its plan, logged."""
         answer = fill_answer(
             job.answer_type(), result,
             pose_map=job.plan.problem.system.pose_map(),
@@ -459,9 +466,6 @@ class PlannerNode(Node):
             f'endpoint error = {result.endpoint_error:.3g}, {result.solve_seconds:.3f} s)'
             + (f': {answer.error_msg}' if answer.error_msg else '')
         )
-        if answer.error_code == ErrorCode.NONE:
-            self._path_pub.publish(answer.path)
-            self._trajectory_pub.publish(answer.controls)
         return answer
 
     def _solve(self, job: Job) -> tuple[PlanResult, str, list[str]]:

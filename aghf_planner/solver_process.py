@@ -266,13 +266,17 @@ def _warm_up_parent() -> None:
 
 def _warm_up() -> None:
     """Have the built-in systems' models ready (from the model cache, or derived) before the
-    first request, so that it pays no derivation."""
+    first request, so that it pays no derivation; then plan the parking example once, so that
+    it pays none of a first plan's one-time costs (lazy imports, first calls) either."""
     from .model import warm_up
+    from .planner import plan
+    from .problem import EXAMPLES, load_problem
 
     try:
         warm_up()
+        plan(load_problem(EXAMPLES['parallel_parking']))
     except Exception as exc:  # last fallback: a plan derives what the warm-up could not
-        print(f'solver process: model warm-up failed: {exc}', file=sys.stderr)
+        print(f'solver process: warm-up failed: {exc}', file=sys.stderr)
 
 
 def _serve(conn: multiprocessing.connection.Connection, cancel: Any) -> None:

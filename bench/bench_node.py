@@ -1,0 +1,210 @@
+"""The planner node's own cost, over real DDS on loopback; prints a Markdown table.
+
+    source scripts/env.sh && python bench/bench_node.py [--repeats 30] [--json FILE]
+
+Starts ``python -m aghf_planner.node`` (this run's own ROS_DOMAIN_ID, discovery on loopback),
+waits until it logs that its solver process is ready, and measures with a client in this
+process, for the parallel-parking service request (100 grid points):
+
+- the **first request**'s round trip (call to answer, in the client);
+- the **warm overhead** of each later request: its round trip minus the plan's own time
+  (``planning_time``, the core's ``solve_seconds`` measured in the solver process), medians;
+- the **floor** under that overhead: the round trip of the same request to a bare rclpy
+  service (another process) that answers at once with the same answer, built before: what rclpy
+  and DDS cost for this answer (converting 100 poses and points to C and back, and the
+  transport), whatever the node does;
+- in this process, the parts of the overhead the node pays: the request turned into a problem,
+  the answer built from the plan, and the answer serialised and deserialised (which rclpy does
+  for the node and the client).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'test'))
+READY_WITHIN = 120.0
+READY = 'solver process'  # the node's log line once its solver process can plan
+ECHO = 'aghf_bench_echo'
+
+
+def _env() -> dict[str, str]:
+    """os.environ with discovery on loopback and a DDS domain of this run's own."""
+    env = {k: v for k, v in os.environ.items() if k not in ('ROS_STATIC_PEERS',
+                                                            'ROS_LOCALHOST_ONLY')}
+    return {**env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+            'ROS_DOMAIN_ID': str(1 + os.getpid() % 100)}
+
+
+def _median(values: list[float]) -> float:
+    return statistics.median(values) if values else float('nan')
+
+
+def _wait_ready(node, timeout: float = READY_WITHIN) -> None:
+    deadline = time.monotonic() + timeout
+    while not any(READY in line and 'ready' in line for line in node.output().splitlines()):
+        if not node.alive() or time.monotonic() > deadline:
+            raise SystemExit(f'the node did not get ready:\n{node.output()}')
+        time.sleep(0.05)
+
+
+def _round_trips(client, count: int) -> tuple[list[float], list[float]]:
+    """Round trips of ``count`` parking requests, and each answer's planning_time (s)."""
+    from planner_harness import parking_request
+
+    trips, plans = [], []
+    for _ in range(count):
+        request = parking_request()
+        t0 = time.perf_counter()
+        answer = client.call(request, timeout=60.0)
+        trips.append(time.perf_counter() - t0)
+        plans.append(answer.planning_time)
+        assert answer.error_code == 0, answer.error_msg
+    return trips, plans
+
+
+def over_dds(repeats: int) -> dict:
+    """First-request round trip and warm overheads of a fresh node, and the floor (seconds)."""
+    env = _env()
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
+    import rclpy
+    from planner_harness import PlannerClient, PlannerProcess
+
+    with tempfile.TemporaryDirectory() as folder:
+        node = PlannerProcess(env, Path(folder) / 'node.log')
+        echo = PlannerProcess(env, Path(folder) / 'echo.log',
+                              command=[sys.executable, __file__, '--echo-server'])
+        rclpy.init()
+        client = PlannerClient('aghf_bench_node_client')
+        bare = PlannerClient('aghf_bench_echo_client', planner=f'/{ECHO}')
+        try:
+            client.wait_for_planner(node, timeout=READY_WITHIN)
+            _wait_ready(node)
+            trips, plans = _round_trips(client, repeats + 1)
+            assert bare.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
+            floor, _ = _round_trips(bare, repeats + 1)
+        finally:
+            client.destroy()
+            bare.destroy()
+            rclpy.shutdown()
+            node.stop()
+            echo.stop()
+    overheads = [t - p for t, p in zip(trips[1:], plans[1:], strict=True)]
+    return {'first_round_trip_s': trips[0], 'first_plan_s': plans[0],
+            'warm_round_trip_s': _median(trips[1:]), 'warm_plan_s': _median(plans[1:]),
+            'warm_overhead_s': _median(overheads),
+            'warm_overhead_p90_s': sorted(overheads)[int(0.9 * (len(overheads) - 1))],
+            'floor_round_trip_s': _median(floor[1:])}
+
+
+def _parking_answer() -> tuple:
+    """The parking plan's service answer, built as the node builds it, and its plan."""
+    from aghf_interfaces.srv import PlanMotion
+    from aghf_planner import EXAMPLES, load_problem, plan
+    from msg_adapters import fill_answer
+    from msg_adapters.result import Time
+
+    problem = load_problem(EXAMPLES['parallel_parking'])
+    result = plan(problem)
+
+    def answer():
+        return fill_answer(PlanMotion.Response(), result, pose_map=problem.system.pose_map(),
+                           frame_id='map', stamp=Time(sec=1_700_000_000, nanosec=1))
+    return answer, result
+
+
+def echo_server() -> None:
+    """A bare rclpy service that answers every PlanMotion call with one prebuilt answer."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from aghf_interfaces.srv import PlanMotion
+
+    build, _ = _parking_answer()
+    answer = build()
+    rclpy.init()
+    node = rclpy.create_node(ECHO)
+    node.create_service(PlanMotion, f'/{ECHO}/plan', lambda _request, _response: answer)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+def _per_call(fn, repeats: int = 200) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - t0) / repeats
+
+
+def in_process() -> dict:
+    """The node's parts of the overhead, timed in this process (seconds per call)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from aghf_interfaces.srv import PlanMotion
+    from aghf_planner import EXAMPLES
+    from msg_adapters import RequestDefaults, job_from_request, request_from_mapping
+
+    request = request_from_mapping(EXAMPLES['parallel_parking'], PlanMotion.Request)
+    answer, result = _parking_answer()
+    data = serialize_message(answer())
+    built = _per_call(answer)
+    return {'request_to_problem_s': _per_call(lambda: job_from_request(request,
+                                                                       RequestDefaults())),
+            'answer_from_plan_s': built,
+            'serialise_answer_s': _per_call(lambda: serialize_message(answer())) - built,
+            'deserialise_answer_s': _per_call(lambda: deserialize_message(data,
+                                                                          PlanMotion.Response)),
+            'answer_bytes': len(data), 'points': len(result.time)}
+
+
+def markdown(node: dict, parts: dict) -> str:
+    """The table for docs/node.md."""
+    def ms(seconds: float) -> str:
+        return f'{seconds * 1e3:.1f} ms'
+
+    return '\n'.join([
+        '| parallel parking, 100 grid points, service | |', '|---|---|',
+        f'| first request, round trip (its plan {ms(node["first_plan_s"])}) | '
+        f'{ms(node["first_round_trip_s"])} |',
+        f'| warm request, round trip (its plan {ms(node["warm_plan_s"])}) | '
+        f'{ms(node["warm_round_trip_s"])} |',
+        f'| warm overhead over the plan, median (90th percentile) | '
+        f'{ms(node["warm_overhead_s"])} ({ms(node["warm_overhead_p90_s"])}) |',
+        f'| floor: the same answer from a bare rclpy service, round trip | '
+        f'{ms(node["floor_round_trip_s"])} |',
+        f'| of the overhead: request to problem | {ms(parts["request_to_problem_s"])} |',
+        f'| of the overhead: answer from the plan ({parts["points"]} poses and points) | '
+        f'{ms(parts["answer_from_plan_s"])} |',
+        f'| of the floor: serialising the answer ({parts["answer_bytes"]} bytes) | '
+        f'{ms(parts["serialise_answer_s"])} |',
+        f'| of the floor: deserialising it in the client | {ms(parts["deserialise_answer_s"])} |',
+    ])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--repeats', type=int, default=30, help='warm requests (default 30)')
+    parser.add_argument('--json', type=Path, help='also write the numbers to this file')
+    parser.add_argument('--echo-server', action='store_true', help=argparse.SUPPRESS)
+    args, _ros_args = parser.parse_known_args()
+    if args.echo_server:
+        return echo_server()
+    results = {'node': over_dds(args.repeats), 'in_process': in_process()}
+    print(markdown(results['node'], results['in_process']))
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + '\n')
+
+
+if __name__ == '__main__':
+    main()
