@@ -203,6 +203,7 @@ class Job:
     goal: Any
     t0: float
     done: Future = field(default_factory=Future)
+    summary: str = ''  # the log line of its outcome, once planned
 
 
 class PlannerNode(Node):
@@ -380,13 +381,17 @@ class PlannerNode(Node):
             f'{kind} {job.plan.problem.system.name} admitted: '
             f'{job.plan.problem.solver.grid_points} grid points, timeout {job.plan.timeout:g} s')
         answer = await job.done
-        if answer.error_code == ErrorCode.NONE:  # after the answer, on this thread (no GIL race)
-            self.executor.create_task(self._publish, answer)
+        self.executor.create_task(self._announce, job, answer)  # runs once the answer is out
         return answer
 
-    def _publish(self, answer) -> None:
-        self._path_pub.publish(answer.path)
-        self._trajectory_pub.publish(answer.controls)
+    def _announce(self, job: Job, answer) -> None:
+        """After the answer was sent, on the executor's thread (it would share the GIL with
+        the worker otherwise): the outcome's log line, and a successful plan on the topics."""
+        if job.summary:
+            self.get_logger().info(job.summary)
+        if answer.error_code == ErrorCode.NONE:
+            self._path_pub.publish(answer.path)
+            self._trajectory_pub.publish(answer.controls)
 
     # --- admission -------------------------------------------------------------------------------
     def _admit(self, capacity: int) -> bool:
@@ -450,7 +455,7 @@ class PlannerNode(Node):
             self._finish(job, answer)
 
     def _answer(self, job: Job, result: PlanResult, recording: str, warnings: list[str]):
-        """The answer to ``job`` from its plan, logged."""
+        """The answer to ``job`` from its plan, and its log line (``job.summary``)."""
         answer = fill_answer(
             job.answer_type(), result,
             pose_map=job.plan.problem.system.pose_map(),
@@ -459,7 +464,7 @@ class PlannerNode(Node):
             warnings=warnings,
             recording=recording,
         )
-        self.get_logger().info(
+        job.summary = (
             f'{"goal" if job.goal is not None else "request"} {job.plan.problem.system.name}: '
             f'{error_name(answer.error_code)} '
             f'(T = {result.terminal_time:.4g}, E = {result.energy:.4g}, '
