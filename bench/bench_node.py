@@ -3,8 +3,10 @@
     source scripts/env.sh && python bench/bench_node.py [--repeats 30] [--json FILE]
 
 Starts ``python -m aghf_planner.node`` (this run's own ROS_DOMAIN_ID, discovery on loopback),
-waits until it logs that its solver process is ready, and measures with a client in this
-process, for the parallel-parking service request (100 grid points):
+waits until it logs that its solver process is ready and :data:`SETTLE` s more (DDS discovery
+matching the answer's direction too: a response to a client not yet matched waits for it, up to
+~0.1 s, which is DDS's cost, not the node's), and measures with a client in this process, for
+the parallel-parking service request (100 grid points):
 
 - the **first request**'s round trip (call to answer, in the client);
 - the **warm overhead** of each later request: its round trip minus the plan's own time
@@ -34,6 +36,7 @@ sys.path.insert(0, str(ROOT / 'test'))
 READY_WITHIN = 120.0
 READY = 'solver process'  # the node's log line once its solver process can plan
 ECHO = 'aghf_bench_echo'
+SETTLE = 1.0
 
 
 def _env() -> dict[str, str]:
@@ -88,8 +91,10 @@ def over_dds(repeats: int) -> dict:
         try:
             client.wait_for_planner(node, timeout=READY_WITHIN)
             _wait_ready(node)
+            time.sleep(SETTLE)
             trips, plans = _round_trips(client, repeats + 1)
             assert bare.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
+            time.sleep(SETTLE)
             floor, _ = _round_trips(bare, repeats + 1)
         finally:
             client.destroy()
