@@ -328,7 +328,7 @@ class PlannerNode(Node):
         """Accept; a goal still in the queue leaves it at once, answered CANCELLED (rclpy then
         moves it to CANCELING, and _on_execute ends it CANCELED)."""
         with self._lock:
-            job = next((j for j in self._queue if j.goal == goal_handle), None)
+            job = next((j for j in self._queue if j.goal is goal_handle), None)
             if job is not None:
                 self._queue.remove(job)
         if job is not None:
@@ -644,7 +644,12 @@ def run(args: list[str] | None = None) -> int:
         executor.add_node(node)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
         while rclpy.ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=SPIN_PERIOD)
+            try:
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception:  # the last resort: a callback's bug is logged, the node stays up
+                node.get_logger().error(f'callback failed:\n{traceback.format_exc()}')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterException as exc:  # e.g. -p busy_policy:=often, or out of range

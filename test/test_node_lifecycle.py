@@ -241,6 +241,30 @@ def test_a_goal_cancelled_in_the_queue_never_starts(client, planner):
     assert answer.time.size == 0
 
 
+def test_a_goal_cancelled_in_a_queue_that_holds_a_call_leaves_the_call_its_turn(client, planner):
+    # once a dead node: looking for the goal in the queue compared it with a call's None
+    _set(client, 'busy_policy', 'queue')
+    try:
+        before = _admitted(planner)
+        running = client.plan_async(parking_mapping(**LONG_SOLVER))
+        assert client.spin_until(lambda: running.feedback, 60), planner.output()
+        call = client.service.call_async(parking_request())
+        queued = client.plan_async(parking_mapping())
+        assert client.spin_until(lambda: _admitted(planner) == before + 3, 30), planner.output()
+        queued.cancel()
+        answer = queued.result(30)
+        assert not call.done() and not running.finished
+        running.cancel()
+        assert running.result(30).error_code == ErrorCode.CANCELLED
+        assert client.spin_until(call.done, 60)
+    finally:
+        _set(client, 'busy_policy', 'reject')
+    assert (answer.status, answer.error_msg) == (GoalStatus.STATUS_CANCELED,
+                                                 'cancelled before planning began')
+    assert call.result().error_code == ErrorCode.NONE, call.result().error_msg
+    assert planner.alive() and 'Traceback' not in planner.output()
+
+
 def test_a_busy_goal_with_a_huge_system_name_leaves_one_short_log_line(client, planner):
     running = client.plan_async(parking_mapping(**LONG_SOLVER))
     assert client.spin_until(lambda: running.feedback, 60), planner.output()
