@@ -15,9 +15,12 @@ A :class:`multiprocessing.Process` of the ``spawn`` context (a fresh interpreter
 process that runs DDS threads is unsafe), talking over a :func:`multiprocessing.Pipe`:
 ``('ready', pid)`` once its built-in models are derived, then for each plan sent
 ``(problem, timeout, want_snapshots)`` any number of ``('snapshot', Snapshot)`` and one
-``('result', PlanResult)``. The cancel flag is a shared boolean (``RawValue``; a
-``multiprocessing.Event`` would start a resource-tracker process beside it). No ROS here: the
-child plans with the core only.
+``('result', PlanResult)``. The cancel flag is a shared boolean without a lock (``RawValue``):
+a ``multiprocessing.Event`` takes a lock to be read, and a child killed while it read one (it
+reads the flag at every step) would leave the node blocked at its next set or clear. No ROS
+here: the child plans with the core only. As every spawned process, the child first imports
+the parent's main module (the node's; a script that starts a SolverProcess needs the ``if
+__name__ == '__main__':`` guard).
 """
 
 from __future__ import annotations
