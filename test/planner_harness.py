@@ -27,8 +27,10 @@ SERVICE = f'{PLANNER}/plan'
 ACTION = f'{PLANNER}/plan_motion'
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
-# About 5 s of planning on an idle machine (penalty 1e5 on 1000 points flows to s ~ 0.9).
-LONG_SOLVER = {'penalty': 1e5, 'grid_points': 1000, 's_max': 1e3}
+# About 12 s of planning on an idle machine (penalty 1e6 on 1000 points: the coarse attempt does
+# not settle and the flow does at s ~ 1.1), so that a test can cancel, time out or kill it
+# mid-plan.
+LONG_SOLVER = {'penalty': 1e6, 'grid_points': 1000, 's_max': 1e3}
 # About 0.8 s.
 MEDIUM_SOLVER = {'penalty': 1e5, 'grid_points': 250, 's_max': 1e3}
 

@@ -116,8 +116,8 @@ def _cancel_a_long_goal(client):
 def baseline(client, planner):
     """The node's stats before a test; after it, the same thread count and one solver process.
 
-    The node starts all its threads up front (node.start_all_threads), so its thread count is
-    constant: any growth is a leak."""
+    The node's threads (its one worker and rclpy's own) all run from its
+    start, so its thread count is constant: any growth is a leak."""
     _plans(client)
     stats = node_stats(planner.pid)
     yield stats
