@@ -18,12 +18,10 @@ from nav_msgs.msg import Path
 
 from aghf_interfaces.msg import ControlTrajectory, ControlTrajectoryPoint
 from aghf_planner.errors import one_line
-from aghf_planner.result import PlanResult, Snapshot
+from aghf_planner.result import NS, PlanResult, Snapshot
 
 from .errors import ErrorCode, error_code_for
 from .obstacles import fill_clearance
-
-NS = 1_000_000_000
 
 INT32_MAX = 2**31 - 1
 """builtin_interfaces Time and Duration hold their seconds in an int32: 2**31 - 1 at most."""
