@@ -26,6 +26,7 @@ PLANNER = '/aghf_planner'
 SERVICE = f'{PLANNER}/plan'
 ACTION = f'{PLANNER}/plan_motion'
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+DISCOVERY_SETTLE = 0.5
 
 # About 12 s of planning on an idle machine (penalty 1e6 on 1000 points: the coarse attempt does
 # not settle and the flow does at s ~ 1.1), so that a test can cancel, time out or kill it
@@ -158,6 +159,10 @@ class PlannerClient(ros_client.PlannerClient):
             assert planner.alive(), f'the node exited:\n{planner.output()}'
             assert time.monotonic() < deadline, (
                 f'the planner was not discovered in {timeout:g} s:\n{planner.output()}')
+        # Discovered here is not yet discovered there: a response the node sends before it has
+        # matched this client's reader can be lost (once in a full run: a goal response never
+        # came). Let discovery settle both ways before the first request.
+        self.spin_until(lambda: False, DISCOVERY_SETTLE)
 
     def spin_until(self, condition, timeout: float) -> bool:
         """Spin until ``condition()`` holds; False if ``timeout`` seconds pass first."""
