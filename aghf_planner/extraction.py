@@ -164,5 +164,6 @@ def _rk4_interval(n: int, m: int):
         f'    return [{X}]',
     ]
     namespace: dict = {}
+    # Safe to run: the text is this template and two integers, never a user's text.
     exec(compile('\n'.join(lines), f'<rk4 interval n={n} m={m}>', 'exec'), namespace)
     return namespace['interval']

@@ -39,7 +39,7 @@ PTC_GROWTH = 3.0
 PTC_MAX_ITER = 60
 PTC_TOL = 1e-5
 """The coarse flow: implicit-Euler steps from s = 1e-3, tripled while the action falls as
-predicted, for at most 60 steps (the parking flow settles in about 25), until a step moves the
+predicted, for at most 60 steps (the parking flow settles in about 30), until a step moves the
 curve by less than 1e-5 of its size: the fine grid's Newton finishes (steps from 1e-2 pick
 another basin for some problems of the problem set; 1e-5 ... 1e-3 and growth 2 ... 3 all
 reach the flow's plan)."""
