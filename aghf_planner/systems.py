@@ -190,11 +190,10 @@ def system_from_mapping(definition: Mapping[str, Any], where: str = 'system',
     for key in ('states', 'controls', 'drift', 'inputs'):
         if key not in base:
             raise SystemDefinitionError(f'{where}: missing key {key!r}')
-    limit = min(max_dimension, MAX_DIMENSION)
-    if isinstance(base['states'], (list, tuple)) and len(base['states']) > limit:
-        raise LimitExceededError(
-            f'{where}.states: {len(base["states"])} states is over the limit {limit}')
     states = _names(base['states'], 'states', where)
+    limit = min(max_dimension, MAX_DIMENSION)
+    if len(states) > limit:  # before any expression is parsed
+        raise LimitExceededError(f'{where}.states: {len(states)} states is over the limit {limit}')
     controls = _names(base['controls'], 'controls', where)
     n, m = len(states), len(controls)
     if m >= n:
