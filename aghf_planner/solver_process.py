@@ -212,6 +212,9 @@ class SolverProcess:
             how = self._died()
             return _stopped(PlanStatus.INTERNAL_ERROR,
                             f'internal error: the solver process died ({how}: {exc})', t0)
+        except Exception as exc:  # last fallback: on_snapshot failed while the child plans on
+            self._kill(f'the snapshot callback failed ({exc})')  # its messages would be stale
+            return _stopped(PlanStatus.INTERNAL_ERROR, f'internal error: {exc}', t0)
 
     def _await_result(self, t0: float, deadline: float, stop: Callable[[], bool],
                       on_snapshot: Callable[[Snapshot], None] | None) -> PlanResult:
