@@ -13,7 +13,6 @@ from .request import (
     WIRE_SOLVER_KEYS,
     PlanJob,
     RequestDefaults,
-    RequestLimits,
     job_from_request,
     problem_mapping,
     request_from_mapping,
@@ -28,15 +27,14 @@ from .result import (
     path_from_result,
     quaternion_yaw,
     trajectory_from_result,
-    yaw_quaternion,
 )
 
 __all__ = [
     'ErrorCode', 'error_code_for', 'error_name',
-    'WIRE_SOLVER_KEYS', 'PlanJob', 'RequestDefaults', 'RequestLimits', 'job_from_request',
+    'WIRE_SOLVER_KEYS', 'PlanJob', 'RequestDefaults', 'job_from_request',
     'problem_mapping', 'request_from_mapping',
     'MAX_MESSAGE_CHARS', 'arrays_from_path', 'arrays_from_trajectory', 'duration_seconds',
     'feedback_from_snapshot',
     'fill_answer', 'fill_error', 'one_line', 'path_from_result', 'quaternion_yaw',
-    'trajectory_from_result', 'yaw_quaternion',
+    'trajectory_from_result',
 ]

@@ -9,7 +9,7 @@ request from a problem file's mapping (the client's one call).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import yaml
@@ -40,11 +40,6 @@ class RequestDefaults:
     frame_id: str = 'map'
 
 
-RequestLimits = Limits
-"""The node's limits on a request's own fields: the core's :class:`Limits` (of which
-:func:`job_from_request` reads ``max_definition_length``, ``max_timeout``, ``max_name_length``
-and ``max_array_length`` from its ``wire`` argument)."""
-WIRE_LIMITS = ('max_definition_length', 'max_timeout', 'max_name_length', 'max_array_length')
 SIZED_FIELDS = ('system_definition', 'system', 'frame_id', 'start', 'goal', 'start_free',
                 'goal_free', 'initial_scale', 'obstacles', 'control_bounds')
 """The request's text and array fields, checked by length (the core's ``check_sizes``) before
@@ -101,17 +96,14 @@ def problem_mapping(request: Any, defaults: RequestDefaults = RequestDefaults())
 
 
 def job_from_request(request: Any, defaults: RequestDefaults = RequestDefaults(),
-                     limits: Limits = Limits(), wire: Limits | None = None) -> PlanJob:
+                     limits: Limits = Limits()) -> PlanJob:
     """Validate a PlanMotion request or goal into a :class:`PlanJob`.
 
     The core checks every limit once, the cheap ones first (the fields' lengths, the timeout,
-    then, before any expression is parsed, the number of states and the solver values); ``wire``
-    (when given) holds the limits of the request's own fields. Raises the core's
-    :class:`ProblemError` (or a subclass; :class:`LimitExceededError` for a limit) naming the
-    offending field.
+    then, before any expression is parsed, the number of states and the solver values). Raises
+    the core's :class:`ProblemError` (or a subclass; :class:`LimitExceededError` for a limit)
+    naming the offending field.
     """
-    if wire is not None:
-        limits = replace(limits, **{name: getattr(wire, name) for name in WIRE_LIMITS})
     check_sizes({name: getattr(request, name) for name in SIZED_FIELDS}, limits)
     timeout = checked_timeout(request.timeout, limits)
     mapping = problem_mapping(request, defaults)

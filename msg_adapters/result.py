@@ -55,11 +55,6 @@ def duration_seconds(duration: Duration) -> float:
     return duration.sec + duration.nanosec / NS
 
 
-def yaw_quaternion(yaw: float) -> Quaternion:
-    """The rotation by ``yaw`` about z."""
-    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
-
-
 def quaternion_yaw(q: Quaternion) -> float:
     """The yaw of a rotation (exact for rotations about z)."""
     return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))

@@ -41,7 +41,6 @@ from msg_adapters import (
     MAX_MESSAGE_CHARS,
     ErrorCode,
     RequestDefaults,
-    RequestLimits,
     error_code_for,
     job_from_request,
     one_line,
@@ -459,9 +458,9 @@ ANSWERED_WITHIN = 30.0  # seconds: planning_timeout 2 s, max_timeout 3 s, plus t
 NODE_DEFAULTS = RequestDefaults(grid_points=NODE_LIMITS['default_grid_points'],
                                 timeout=NODE_LIMITS['planning_timeout'])
 NODE_CORE_LIMITS = Limits(max_grid_points=NODE_LIMITS['max_grid_points'],
-                          max_dimension=NODE_LIMITS['max_state_dimension'])
-NODE_WIRE_LIMITS = RequestLimits(max_definition_length=NODE_LIMITS['max_definition_length'],
-                                 max_timeout=NODE_LIMITS['max_timeout'])
+                          max_dimension=NODE_LIMITS['max_state_dimension'],
+                          max_definition_length=NODE_LIMITS['max_definition_length'],
+                          max_timeout=NODE_LIMITS['max_timeout'])
 # What a request that passes validation may end in.
 PLAN_OUTCOMES = {ErrorCode.NONE, ErrorCode.NOT_CONVERGED, ErrorCode.SOLVER_FAILED,
                  ErrorCode.TIMEOUT, ErrorCode.INVALID_SYSTEM}  # (a singular F-bar on the way)
@@ -496,7 +495,7 @@ def _as_sent(request):
 def _expected(request):
     """The code and message the node must answer for an invalid request; None if valid."""
     try:
-        job_from_request(_as_sent(request), NODE_DEFAULTS, NODE_CORE_LIMITS, NODE_WIRE_LIMITS)
+        job_from_request(_as_sent(request), NODE_DEFAULTS, NODE_CORE_LIMITS)
     except ProblemError as exc:
         return error_code_for(exc), one_line(str(exc))
     return None
