@@ -39,7 +39,8 @@ PROFILE = 'ros2'
 LOG_STEP_NS = 100_000_000  # 0.1 s of log time per snapshot
 CHUNK_SIZE = 64 * 1024  # an upper bound: a flush ends the chunk sooner
 FLUSH_PERIOD = 0.05  # seconds a burst of snapshots is gathered before it is written and flushed
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: the summary's keys are PlanResult.summary()'s (terminal_time, energy; 1 had T, E)."""
 
 #: topic -> (message type, durability, depth)
 TOPICS: dict[str, tuple[str, str, int]] = {
