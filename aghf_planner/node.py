@@ -60,14 +60,14 @@ from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.msg import ControlTrajectory
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
-from aghf_planner.problem import Limits
+from aghf_planner.limits import Limits
 from aghf_planner.result import PlanResult, PlanStatus, Snapshot
 from aghf_planner.solver_process import START_TIMEOUT, SolverProcess
+from aghf_planner.systems import MAX_DIMENSION
 from msg_adapters import (
     ErrorCode,
     PlanJob,
     RequestDefaults,
-    RequestLimits,
     error_name,
     feedback_from_snapshot,
     fill_answer,
@@ -121,7 +121,7 @@ def _int_range(low: int, high: int) -> dict[str, Any]:
 
 
 _REQUEST = RequestDefaults()  # the core's solver defaults
-_WIRE = RequestLimits()
+_LIMITS = Limits()  # the core's
 # name, default, description, descriptor extras. The README has the same table.
 PARAMETERS = (
     ('default_penalty', _REQUEST.penalty,
@@ -137,20 +137,21 @@ PARAMETERS = (
      _float_range(1e-12, 1e6)),
     ('planning_timeout', _REQUEST.timeout,
      'Wall-clock limit of one plan in seconds, for requests with timeout 0',
-     _float_range(0.001, 86_400.0)),
+     _float_range(0.001, _LIMITS.max_timeout)),
     ('frame_id', _REQUEST.frame_id,
      'Frame of the returned path, for requests with an empty frame_id', {}),
     ('max_grid_points', 2000,
      'Largest grid_points a request may ask for (more is INVALID_REQUEST)',
      _int_range(3, 100_000)),
     ('max_state_dimension', 16,
-     'Largest number of states a system may have (more is INVALID_REQUEST)', _int_range(1, 64)),
+     'Largest number of states a system may have (more is INVALID_REQUEST)',
+     _int_range(1, MAX_DIMENSION)),
     ('max_s_max', 1e6, 'Largest s_max a request may ask for (more is INVALID_REQUEST)',
      _float_range(1e-6, 1e6)),
-    ('max_timeout', 86_400.0,
+    ('max_timeout', _LIMITS.max_timeout,
      'Largest timeout a request may ask for, in seconds (more is INVALID_REQUEST)',
-     _float_range(0.001, 86_400.0)),
-    ('max_definition_length', _WIRE.max_definition_length,
+     _float_range(0.001, _LIMITS.max_timeout)),
+    ('max_definition_length', _LIMITS.max_definition_length,
      'Largest system_definition a request may carry, in characters (more is INVALID_REQUEST)',
      _int_range(100, 10_000_000)),
     ('busy_policy', 'reject',
@@ -179,7 +180,6 @@ class Settings:
 
     defaults: RequestDefaults
     limits: Limits
-    wire: RequestLimits
     busy_policy: str
     queue_size: int
     record_by_default: bool
@@ -286,10 +286,9 @@ class PlannerNode(Node):
             ),
             limits=Limits(
                 max_grid_points=p['max_grid_points'], max_dimension=p['max_state_dimension'],
-                max_s_max=p['max_s_max'],
+                max_s_max=p['max_s_max'], max_definition_length=p['max_definition_length'],
+                max_timeout=p['max_timeout'],
             ),
-            wire=RequestLimits(max_definition_length=p['max_definition_length'],
-                               max_timeout=p['max_timeout']),
             busy_policy=p['busy_policy'],
             queue_size=p['queue_size'],
             record_by_default=p['record_by_default'],
@@ -304,20 +303,21 @@ class PlannerNode(Node):
     def _job(self, request, settings: Settings) -> PlanJob:
         """The request's job; with the latest map_topic map when it carries none and its
         system has a pose x, y (a system without one plans as if there were no map)."""
-        job = job_from_request(request, settings.defaults, settings.limits, settings.wire)
+        job = job_from_request(request, settings.defaults, settings.limits)
         if (self._latest_map is None or request.map.info.width
                 or not {'x', 'y'} <= set(job.problem.system.pose_map())):
             return job
         request.map = self._latest_map
-        return job_from_request(request, settings.defaults, settings.limits, settings.wire)
+        return job_from_request(request, settings.defaults, settings.limits)
 
     # --- service and action callbacks (coroutines: they await, never block) ---------------------
     async def _on_plan(self, request, response):
         return await self._serve(request, type(response), None)
 
     def _on_goal(self, goal_request) -> GoalResponse:
-        # The goal takes its place here; its answer (or its refusal in _serve) gives it back.
-        if not self._admit(self._settings().capacity):
+        # Only a look: the goal takes its place in _serve, as a call does (a goal rclpy never
+        # executes, its response lost, then holds none).
+        if not self._has_room(self._settings().capacity):
             self.get_logger().warning(
                 f'goal for {echo(goal_request.system or "a defined system")!r} rejected: '
                 + ('the node is shutting down' if self._stopping else 'busy'))
@@ -353,7 +353,7 @@ class PlannerNode(Node):
     async def _serve(self, request, answer_type: type, goal_handle):
         """Validate, queue and await the answer of one request or goal; never raises.
 
-        A goal holds its place since _on_goal; a service call takes one here (or is BUSY).
+        Each takes its place here (or is BUSY), once it is valid.
         """
         t0 = time.monotonic()
         kind = 'goal' if goal_handle is not None else 'request'
@@ -362,19 +362,16 @@ class PlannerNode(Node):
             job = Job(self._job(request, settings), settings, answer_type, goal_handle, t0)
         except ProblemError as exc:
             self.get_logger().warning(f'{kind} rejected: {exc}')
-            return self._refuse(goal_handle, fill_error(answer_type(), exc,
-                                                        planning_time=time.monotonic() - t0))
+            return fill_error(answer_type(), exc, planning_time=time.monotonic() - t0)
         except Exception as exc:  # the last resort: log the trace, answer, stay up
             self.get_logger().error(f'{kind} failed unexpectedly:\n{traceback.format_exc()}')
-            return self._refuse(goal_handle, fill_error(
-                answer_type(), ErrorCode.SOLVER_FAILED, f'internal error: {exc}',
-                planning_time=time.monotonic() - t0))
+            return fill_error(answer_type(), ErrorCode.SOLVER_FAILED, f'internal error: {exc}',
+                              planning_time=time.monotonic() - t0)
         with self._lock:
-            if goal_handle is None and not self._admit(settings.capacity):
-                return fill_error(answer_type(), ErrorCode.BUSY, self._busy_message(settings))
-            if self._stopping:  # a goal accepted just before the stop
-                self._admitted -= 1
+            if goal_handle is not None and self._stopping:  # accepted just before the stop
                 return self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN)
+            if not self._admit(settings.capacity):
+                return fill_error(answer_type(), ErrorCode.BUSY, self._busy_message(settings))
             self._queue.append(job)
             self._lock.notify()
         self.get_logger().info(
@@ -394,20 +391,17 @@ class PlannerNode(Node):
             self._trajectory_pub.publish(answer.controls)
 
     # --- admission -------------------------------------------------------------------------------
+    def _has_room(self, capacity: int) -> bool:
+        with self._lock:
+            return not self._stopping and self._admitted < capacity
+
     def _admit(self, capacity: int) -> bool:
         """Take a place (the lock may be held already: it is reentrant)."""
         with self._lock:
-            if self._stopping or self._admitted >= capacity:
+            if not self._has_room(capacity):
                 return False
             self._admitted += 1
             return True
-
-    def _refuse(self, goal_handle, answer):
-        """A request that never reached the queue: a goal gives its place back."""
-        if goal_handle is not None:
-            with self._lock:
-                self._admitted -= 1
-        return answer
 
     def _finish(self, job: Job, answer) -> bool:
         """Complete ``job`` with ``answer`` and free its place, unless it has its answer
@@ -435,8 +429,9 @@ class PlannerNode(Node):
     # --- the worker thread -----------------------------------------------------------------------
     def _work(self) -> None:
         """Take the queued jobs in turn until the node stops."""
-        try:  # the built-in models derived before the first request (it logs 'ready')
-            self._process.wait_ready(START_TIMEOUT, lambda: self._stopping)
+        try:  # the built-in models derived before the first request (it logs 'ready'); a
+            # request that comes first waits within its own timeout (SolverProcess.plan)
+            self._process.wait_ready(START_TIMEOUT, lambda: self._stopping or bool(self._queue))
         except (EOFError, OSError):
             pass  # it died starting: the first plan starts another and says so
         while True:
@@ -574,10 +569,11 @@ class PlannerNode(Node):
             jobs = [*self._queue, *([self._running] if self._running is not None else [])]
             self._queue.clear()
             self._lock.notify_all()
-        for job in jobs:
-            self._finish(job, self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN))
+        # the node's own cancel first, so that a goal answered below finds it (_on_execute)
         if self._cancel_client.service_is_ready():
             self._cancelling = self._cancel_client.call_async(CancelGoal.Request())
+        for job in jobs:
+            self._finish(job, self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN))
         self._process.close(grace=0.0)
 
     def destroy_node(self) -> None:
@@ -646,7 +642,7 @@ def run(args: list[str] | None = None) -> int:
         while rclpy.ok() and not stop.is_set():
             try:
                 executor.spin_once(timeout_sec=SPIN_PERIOD)
-            except (KeyboardInterrupt, ExternalShutdownException):
+            except ExternalShutdownException:
                 raise
             except Exception:  # the last resort: a callback's bug is logged, the node stays up
                 node.get_logger().error(f'callback failed:\n{traceback.format_exc()}')

@@ -125,6 +125,31 @@ def test_an_idle_node_exits_promptly(ros_env, rclpy_context, tmp_path, signum):
     assert node.process.returncode == 0 and 'Traceback' not in node.output(), node.output()
 
 
+def test_a_request_while_the_solver_process_starts_waits_only_its_own_timeout(
+        ros_env, rclpy_context, tmp_path):
+    # With the model cache off the solver process derives every built-in model (seconds)
+    # before it says ready: a request meanwhile is answered at its own timeout, not after that.
+    node = PlannerProcess({**ros_env, 'AGHF_MODEL_CACHE': 'off'}, tmp_path / 'node.log',
+                          PARAMS_FILE)
+    client = PlannerClient()
+    try:
+        assert client.wait_until_ready(30), node.output()  # at once: no settling
+        assert not re.search(r'solver process \d+ ready', node.output()), 'started too fast'
+        request = parking_request()
+        request.timeout = 0.5
+        t0 = time.monotonic()
+        answer = client.call(request, timeout=60)
+        waited = time.monotonic() - t0
+        assert answer.error_code == ErrorCode.TIMEOUT, answer.error_msg
+        assert 'while the solver process was starting' in answer.error_msg
+        assert waited < request.timeout + 1.5, f'answered after {waited:.1f} s'
+        assert client.plan(parking_mapping()).success  # and the next plan, once it is ready
+    finally:
+        client.destroy()
+        node.stop()
+    assert 'Traceback' not in node.output()
+
+
 # --- the parameters file under a namespace -------------------------------------------------------
 def test_a_namespaced_renamed_node_takes_the_shipped_params_file(ros_env, rclpy_context,
                                                                  tmp_path):
