@@ -174,6 +174,10 @@ PARAMETERS = (
 )
 
 
+_AS_NAMED = ('busy_policy', 'queue_size', 'record_by_default', 'recording_dir', 'feedback_period')
+"""The parameters that are the Settings fields of the same name."""
+
+
 @dataclass(frozen=True)
 class Settings:
     """The node's parameters as read for one request."""
@@ -289,11 +293,7 @@ class PlannerNode(Node):
                 max_s_max=p['max_s_max'], max_definition_length=p['max_definition_length'],
                 max_timeout=p['max_timeout'],
             ),
-            busy_policy=p['busy_policy'],
-            queue_size=p['queue_size'],
-            record_by_default=p['record_by_default'],
-            recording_dir=p['recording_dir'],
-            feedback_period=p['feedback_period'],
+            **{name: p[name] for name in _AS_NAMED},
         )
 
     # --- the map topic (issue 13) ---------------------------------------------------------------

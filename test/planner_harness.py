@@ -181,6 +181,12 @@ class PlannerClient(ros_client.PlannerClient):
         """A service call's response."""
         return self.result(self.service.call_async(request), timeout)
 
+    def timed_call(self, request, timeout: float = 60.0):
+        """A service call's response, and the seconds it took."""
+        t0 = time.monotonic()
+        answer = self.call(request, timeout)
+        return answer, time.monotonic() - t0
+
     def send_goal(self, goal, feedback=None, timeout: float = 30.0):
         """The goal handle (accepted or not) of an action goal."""
         return self.result(self.action.send_goal_async(goal, feedback_callback=feedback),

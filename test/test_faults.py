@@ -296,9 +296,7 @@ def test_a_timeout_in_a_step_the_core_cannot_interrupt_is_answered_and_its_worke
     solver = _solver_pid(planner)
     request = _stuck_request()
     request.timeout = 1.0
-    t0 = time.monotonic()
-    answer = client.call(request, timeout=60)
-    waited = time.monotonic() - t0
+    answer, waited = client.timed_call(request)
     assert answer.error_code == ErrorCode.TIMEOUT, answer.error_msg
     assert 'time limit' in answer.error_msg and 'timeout' in answer.error_msg
     assert waited < request.timeout + KILL_GRACE + 5, f'answered after {waited:.1f} s'

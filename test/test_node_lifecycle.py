@@ -137,9 +137,7 @@ def test_a_request_while_the_solver_process_starts_waits_only_its_own_timeout(
         assert not re.search(r'solver process \d+ ready', node.output()), 'started too fast'
         request = parking_request()
         request.timeout = 0.5
-        t0 = time.monotonic()
-        answer = client.call(request, timeout=60)
-        waited = time.monotonic() - t0
+        answer, waited = client.timed_call(request)
         assert answer.error_code == ErrorCode.TIMEOUT, answer.error_msg
         assert 'while the solver process was starting' in answer.error_msg
         assert waited < request.timeout + 1.5, f'answered after {waited:.1f} s'
