@@ -7,17 +7,20 @@
 
 from __future__ import annotations
 
+import array
 import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import PoseStamped, Quaternion
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Path
+from std_msgs.msg import Header
 
 from aghf_interfaces.msg import ControlTrajectory, ControlTrajectoryPoint
 from aghf_planner.errors import one_line
+from aghf_planner.poses import offsets_ns, pose_arrays, pose_index
 from aghf_planner.result import NS, PlanResult, Snapshot
 
 from .errors import ErrorCode, error_code_for
@@ -60,13 +63,96 @@ def quaternion_yaw(q: Quaternion) -> float:
     return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
 
 
+def _generated(*classes: type) -> bool:
+    """Whether each message class has rosidl_generator_py's layout: one slot ``_<field>`` per
+    field, in order, then ``_check_fields`` (Jazzy's), which is what :func:`_poses_direct` and
+    :func:`_points_direct` write."""
+    return all(list(getattr(cls, '__slots__', ())) == [
+        *(f'_{name}' for name in cls.get_fields_and_field_types()), '_check_fields']
+        for cls in classes)
+
+
+_DIRECT = _generated(Time, Duration, Header, Point, Quaternion, Pose, PoseStamped,
+                     ControlTrajectoryPoint)
+"""The answer's many small messages are built slot by slot (0.8 -> 0.15 ms for 100 poses and
+points) when their classes have the generated layout; else through their constructors."""
+_CHECK_FIELDS = Time()._check_fields if _DIRECT else False  # what a constructor would set
+
+
+def _poses_direct(secs: list[int], nanosecs: list[int], frame_id: str,
+                  rows: list[list[float]]) -> list[PoseStamped]:
+    """PoseStamped messages from (x, y, z, qx, qy, qz, qw) rows, written slot by slot: the
+    values a constructor and the setters would store, with none of their defaults built and
+    thrown away."""
+    new, check, poses = object.__new__, _CHECK_FIELDS, []
+    for sec, nanosec, (x, y, z, qx, qy, qz, qw) in zip(secs, nanosecs, rows, strict=True):
+        stamp = new(Time)
+        stamp._sec, stamp._nanosec, stamp._check_fields = sec, nanosec, check
+        header = new(Header)
+        header._stamp, header._frame_id, header._check_fields = stamp, frame_id, check
+        position = new(Point)
+        position._x, position._y, position._z, position._check_fields = x, y, z, check
+        orientation = new(Quaternion)
+        orientation._x, orientation._y, orientation._z, orientation._w = qx, qy, qz, qw
+        orientation._check_fields = check
+        pose = new(Pose)
+        pose._position, pose._orientation, pose._check_fields = position, orientation, check
+        stamped = new(PoseStamped)
+        stamped._header, stamped._pose, stamped._check_fields = header, pose, check
+        poses.append(stamped)
+    return poses
+
+
+def _poses_public(secs: list[int], nanosecs: list[int], frame_id: str,
+                  rows: list[list[float]]) -> list[PoseStamped]:
+    """The same messages through their constructors and setters."""
+    poses = []
+    for sec, nanosec, (x, y, z, qx, qy, qz, qw) in zip(secs, nanosecs, rows, strict=True):
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
+        position, orientation = pose.pose.position, pose.pose.orientation
+        position.x, position.y, position.z = x, y, z
+        orientation.x, orientation.y, orientation.z, orientation.w = qx, qy, qz, qw
+        poses.append(pose)
+    return poses
+
+
+def _points_direct(secs: list[int], nanosecs: list[int], controls: list[list[float]],
+                   states: list[list[float]]) -> list[ControlTrajectoryPoint]:
+    """ControlTrajectoryPoint messages written slot by slot (see :func:`_poses_direct`)."""
+    new, check, points = object.__new__, _CHECK_FIELDS, []
+    for sec, nanosec, u, x in zip(secs, nanosecs, controls, states, strict=True):
+        offset = new(Duration)
+        offset._sec, offset._nanosec, offset._check_fields = sec, nanosec, check
+        point = new(ControlTrajectoryPoint)
+        point._time_from_start, point._check_fields = offset, check
+        point._controls, point._states = array.array('d', u), array.array('d', x)
+        points.append(point)
+    return points
+
+
+def _points_public(secs: list[int], nanosecs: list[int], controls: list[list[float]],
+                   states: list[list[float]]) -> list[ControlTrajectoryPoint]:
+    """The same messages through their constructors and setters."""
+    points = []
+    for sec, nanosec, u, x in zip(secs, nanosecs, controls, states, strict=True):
+        point = ControlTrajectoryPoint(controls=u, states=x)
+        point.time_from_start.sec, point.time_from_start.nanosec = sec, nanosec
+        points.append(point)
+    return points
+
+
+_POSES, _POINTS = (_poses_direct, _points_direct) if _DIRECT else (_poses_public, _points_public)
+
+
 def _stamps(start_ns: int, time: np.ndarray) -> tuple[list[int], list[int]]:
     """The seconds and nanoseconds of ``start_ns`` + each of ``time`` (s), in integer ns.
 
     Rounded half to even; the sums stay far inside int64 for any plan :func:`unstampable`
     lets through.
     """
-    ns = start_ns + np.rint(np.asarray(time, dtype=float) * NS).astype(np.int64)
+    ns = start_ns + offsets_ns(time)
     return (ns // NS).tolist(), (ns % NS).tolist()
 
 
@@ -75,32 +161,14 @@ def path_from_result(result: PlanResult, pose_map: Mapping[str, str], frame_id: 
     """The integrated states as poses: ``pose_map`` says which states are x, y, z and yaw.
 
     A state the map does not name is 0 (no yaw: the identity rotation). Each pose is stamped
-    ``stamp`` plus its true time. The numbers come from numpy in bulk; each pose is one
-    message built with its defaults and filled in (the cheapest way rclpy offers).
+    ``stamp`` plus its true time. The numbers come from numpy in bulk.
     """
     path = Path()
     path.header.frame_id = frame_id
     path.header.stamp = stamp
     states = np.asarray(result.states, dtype=float).reshape(len(result.time), -1)
-    zeros = np.zeros(len(result.time))
-
-    def column(key: str) -> np.ndarray:
-        return states[:, result.state_names.index(pose_map[key])] if key in pose_map else zeros
-
-    half_yaw = column('yaw') / 2
-    secs, nanosecs = _stamps(_time_ns(stamp), result.time)
-    poses = []
-    for sec, nanosec, x, y, z, qz, qw in zip(
-            secs, nanosecs, *(column(key).tolist() for key in ('x', 'y', 'z')),
-            np.sin(half_yaw).tolist(), np.cos(half_yaw).tolist(), strict=True):
-        pose = PoseStamped()
-        pose.header.frame_id = frame_id
-        pose.header.stamp.sec, pose.header.stamp.nanosec = sec, nanosec
-        position, orientation = pose.pose.position, pose.pose.orientation
-        position.x, position.y, position.z = x, y, z
-        orientation.z, orientation.w = qz, qw
-        poses.append(pose)
-    path.poses = poses
+    _offsets, rows = pose_arrays(result.time, states, pose_index(pose_map, result.state_names))
+    path.poses = _POSES(*_stamps(_time_ns(stamp), result.time), frame_id, rows.tolist())
     return path
 
 
@@ -113,15 +181,10 @@ def trajectory_from_result(result: PlanResult, frame_id: str, stamp: Time) -> Co
     msg.state_names = list(result.state_names)
     msg.terminal_time = float(result.terminal_time)
     msg.energy = float(result.energy)
-    secs, nanosecs = _stamps(0, result.time)
-    points = []
-    controls = np.asarray(result.controls, dtype=float).tolist()
-    for sec, nanosec, u, x in zip(secs, nanosecs, controls,
-                                  np.asarray(result.states, dtype=float).tolist(), strict=True):
-        point = ControlTrajectoryPoint(controls=u, states=x)
-        point.time_from_start.sec, point.time_from_start.nanosec = sec, nanosec
-        points.append(point)
-    msg.points = points
+    K = len(result.time)
+    msg.points = _POINTS(*_stamps(0, result.time),
+                         np.asarray(result.controls, dtype=float).reshape(K, -1).tolist(),
+                         np.asarray(result.states, dtype=float).reshape(K, -1).tolist())
     return msg
 
 

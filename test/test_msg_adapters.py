@@ -182,6 +182,40 @@ def test_result_messages_arrays_round_trip(parking, answer_type):
     assert all(p.header.frame_id == 'odom' for p in answer.path.poses)
 
 
+def _recheck(msg) -> None:
+    """Every field of ``msg`` (and of the messages in it) set again through its setter with the
+    generated type checks on: they assert on a value of the wrong type or range."""
+    msg._check_fields = True
+    for name in msg.get_fields_and_field_types():
+        value = getattr(msg, name)
+        for inner in value if isinstance(value, list) else [value]:
+            if hasattr(inner, 'get_fields_and_field_types'):
+                _recheck(inner)
+        setattr(msg, name, value)
+
+
+@pytest.mark.parametrize('answer_type', ANSWER_TYPES)
+def test_the_slot_builders_match_the_constructors(parking, answer_type, monkeypatch):
+    """The answer's poses and points, written slot by slot, are the messages the constructors
+    build, with values of the types the setters check; on this install that path runs."""
+    from msg_adapters import result as adapters
+
+    problem, result = parking
+    assert adapters._POSES is adapters._poses_direct  # the generated layout was recognised
+
+    def answer():
+        return ma.fill_answer(answer_type(), result, pose_map=problem.system.pose_map(),
+                              frame_id='map', stamp=Time(sec=7, nanosec=3))
+
+    direct = answer()
+    monkeypatch.setattr(adapters, '_POSES', adapters._poses_public)
+    monkeypatch.setattr(adapters, '_POINTS', adapters._points_public)
+    public = answer()
+    assert direct == public and len(direct.path.poses) == len(result.time)
+    _recheck(direct)
+    assert deserialize_message(serialize_message(direct), answer_type) == public
+
+
 def test_the_pose_map_picks_the_states():
     result = PlanResult(
         success=True, status=PlanStatus.CONVERGED, message='',

@@ -21,6 +21,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from aghf_planner import EXAMPLES, Snapshot, load_problem, plan
+from aghf_planner.poses import pose_arrays
 from aghf_planner.recording import (
     FLUSH_PERIOD,
     LOG_STEP_NS,
@@ -31,7 +32,7 @@ from aghf_planner.recording import (
     recording_path,
     schemas,
 )
-from aghf_planner.recording.encode import encode_path, encode_paths, pose_arrays
+from aghf_planner.recording.encode import encode_path, encode_paths
 from aghf_planner.replay import read_recording
 
 PLAN = [sys.executable, '-m', 'aghf_planner.cli']

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import functools
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from ..poses import offsets_ns
 from ..result import NS, PlanResult, Snapshot
 from .schemas import typestore
 
@@ -21,33 +22,6 @@ CDR_LE = b'\x00\x01\x00\x00'  # encapsulation: plain CDR, little endian
 
 _TIME = struct.Struct('<iI')
 _U32 = struct.Struct('<I')
-
-
-def offsets_ns(times: np.ndarray) -> np.ndarray:
-    """Seconds (true time) to integer nanoseconds, non-finite values as 0, within 1e9 s."""
-    t = np.asarray(times, dtype=float)
-    if not np.abs(t).max(initial=0.0) <= 1e9:  # NaN, infinite or huge: the rare path
-        t = np.clip(np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0), -1e9, 1e9)
-    return np.rint(t * NS).astype(np.int64)
-
-
-def pose_arrays(times: np.ndarray, states: np.ndarray, index: Mapping[str, int]
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """``(offsets ns (..., K), poses (..., K, 7))`` of states (..., K, n) by the pose map: x, y,
-    z, then the quaternion (x, y, z, w) of the yaw; a state the map does not name is 0 (no yaw:
-    the identity). Leading dimensions batch several curves."""
-    states = np.asarray(states, dtype=float)
-    poses = np.zeros((*states.shape[:-1], 7))
-    for j, key in enumerate(('x', 'y', 'z')):
-        if key in index:
-            poses[..., j] = states[..., index[key]]
-    if 'yaw' in index:
-        half = 0.5 * states[..., index['yaw']]
-        np.sin(half, out=poses[..., 5])
-        np.cos(half, out=poses[..., 6])
-    else:
-        poses[..., 6] = 1.0
-    return offsets_ns(times), poses
 
 
 @functools.lru_cache(maxsize=16)

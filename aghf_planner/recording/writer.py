@@ -28,6 +28,7 @@ import yaml
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from ..poses import pose_arrays, pose_index
 from ..result import NS, PlanResult, Snapshot, finite_or_none
 from . import encode
 from .schemas import message_definition
@@ -99,9 +100,7 @@ class FlowRecorder:
         self.frame_id = frame_id
         self.snapshots = 0  # snapshots received
         self._state_names = tuple(problem.system.states)
-        self._pose_index = {key: self._state_names.index(name)
-                            for key, name in problem.system.pose_map().items()
-                            if name in self._state_names}
+        self._pose_index = pose_index(problem.system.pose_map(), self._state_names)
         self._t0 = time.time_ns()
         self._queue: queue.Queue[tuple[str, int, Any] | None] = queue.Queue()
         self._stop = threading.Event()
@@ -241,7 +240,7 @@ class FlowRecorder:
     def _add_snapshots(self, run: list[tuple[str, int, Snapshot]]) -> None:
         """Each snapshot's curve (Path) and FlowSnapshot, at t0 + k * LOG_STEP_NS."""
         stamps = [stamp for _, stamp, _ in run]
-        paths = encode.encode_paths(stamps, self.frame_id, *encode.pose_arrays(
+        paths = encode.encode_paths(stamps, self.frame_id, *pose_arrays(
             np.stack([snap.time for _, _, snap in run]),
             np.stack([snap.states for _, _, snap in run]), self._pose_index))
         for path, (_, stamp, snap) in zip(paths, run, strict=True):
@@ -257,7 +256,7 @@ class FlowRecorder:
         for _, stamp, result in run:
             if result.time.size:
                 self._add('/aghf/plan/path', log_time, encode.encode_path(
-                    stamp, self.frame_id, *encode.pose_arrays(result.time, result.states,
+                    stamp, self.frame_id, *pose_arrays(result.time, result.states,
                                                               self._pose_index)))
                 self._add('/aghf/plan/controls', log_time,
                           encode.encode_control_trajectory(stamp, self.frame_id, result))
