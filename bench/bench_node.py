@@ -12,9 +12,12 @@ the parallel-parking service request (100 grid points):
 - the **warm overhead** of each later request: its round trip minus the plan's own time
   (``planning_time``, the core's ``solve_seconds`` measured in the solver process), medians;
 - the **floor** under that overhead: the round trip of the same request to a bare rclpy
-  service (another process) that answers at once with the same answer, built before: what rclpy
-  and DDS cost for this answer (converting 100 poses and points to C and back, and the
-  transport), whatever the node does;
+  service (another process) that answers with the same answer, built before: what rclpy and DDS
+  cost for this answer (converting 100 poses and points to C and back, and the transport),
+  whatever the node does. Twice: answered at once, and answered after sleeping the plan's
+  median time (its round trip minus the sleep), since the processes then wait idle as they do
+  for a plan: on this VM an idle CPU is halted (cpuidle haltpoll, no polling) and wakes slower,
+  with colder caches;
 - in this process, the parts of the overhead the node pays: the request turned into a problem,
   the answer built from the plan, and the answer serialised and deserialised (which rclpy does
   for the node and the client).
@@ -59,13 +62,16 @@ def _wait_ready(node, timeout: float = READY_WITHIN) -> None:
         time.sleep(0.05)
 
 
-def _round_trips(client, count: int) -> tuple[list[float], list[float]]:
+def _round_trips(client, count: int, timeout_field: float = 0.0
+                 ) -> tuple[list[float], list[float]]:
     """Round trips of ``count`` parking requests, and each answer's planning_time (s)."""
     from planner_harness import parking_request
 
     trips, plans = [], []
     for _ in range(count):
         request = parking_request()
+        if timeout_field:
+            request.timeout = timeout_field
         t0 = time.perf_counter()
         answer = client.call(request, timeout=60.0)
         trips.append(time.perf_counter() - t0)
@@ -88,6 +94,7 @@ def over_dds(repeats: int) -> dict:
         rclpy.init()
         client = PlannerClient('aghf_bench_node_client')
         bare = PlannerClient('aghf_bench_echo_client', planner=f'/{ECHO}')
+        delayed = PlannerClient('aghf_bench_delayed_client', planner=f'/{ECHO}_delayed')
         try:
             client.wait_for_planner(node, timeout=READY_WITHIN)
             _wait_ready(node)
@@ -96,9 +103,15 @@ def over_dds(repeats: int) -> dict:
             assert bare.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
             time.sleep(SETTLE)
             floor, _ = _round_trips(bare, repeats + 1)
+            assert delayed.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
+            time.sleep(SETTLE)
+            delay = _median(plans[1:])
+            # the echo server sleeps what the request's timeout says (a bench-only convention)
+            idle_floor, _ = _round_trips(delayed, repeats + 1, timeout_field=delay)
         finally:
             client.destroy()
             bare.destroy()
+            delayed.destroy()
             rclpy.shutdown()
             node.stop()
             echo.stop()
@@ -107,7 +120,8 @@ def over_dds(repeats: int) -> dict:
             'warm_round_trip_s': _median(trips[1:]), 'warm_plan_s': _median(plans[1:]),
             'warm_overhead_s': _median(overheads),
             'warm_overhead_p90_s': sorted(overheads)[int(0.9 * (len(overheads) - 1))],
-            'floor_round_trip_s': _median(floor[1:])}
+            'floor_round_trip_s': _median(floor[1:]),
+            'idle_floor_s': _median(idle_floor[1:]) - delay}
 
 
 def _parking_answer() -> tuple:
@@ -138,6 +152,12 @@ def echo_server() -> None:
     rclpy.init()
     node = rclpy.create_node(ECHO)
     node.create_service(PlanMotion, f'/{ECHO}/plan', lambda _request, _response: answer)
+
+    def after_sleeping(request, _response):
+        time.sleep(request.timeout)
+        return answer
+
+    node.create_service(PlanMotion, f'/{ECHO}_delayed/plan', after_sleeping)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -188,6 +208,8 @@ def markdown(node: dict, parts: dict) -> str:
         f'{ms(node["warm_overhead_s"])} ({ms(node["warm_overhead_p90_s"])}) |',
         f'| floor: the same answer from a bare rclpy service, round trip | '
         f'{ms(node["floor_round_trip_s"])} |',
+        f'| floor after an idle wait: the same, answered after sleeping for the plan, minus '
+        f'it | {ms(node["idle_floor_s"])} |',
         f'| of the overhead: request to problem | {ms(parts["request_to_problem_s"])} |',
         f'| of the overhead: answer from the plan ({parts["points"]} poses and points) | '
         f'{ms(parts["answer_from_plan_s"])} |',
