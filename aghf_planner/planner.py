@@ -27,6 +27,7 @@ from .stages import (
     endpoint_error,
     penalty_of,
     resampled,
+    resampled_shift,
     tighten,
 )
 from .systems import complement_columns
@@ -43,6 +44,11 @@ predicted, for at most 60 steps (the parking flow settles in about 30), until a 
 curve by less than 1e-5 of its size: the fine grid's Newton finishes (steps from 1e-2 pick
 another basin for some problems of the problem set; 1e-5 ... 1e-3 and growth 2 ... 3 all
 reach the flow's plan)."""
+PREDICT_ITERATIONS = 3
+PREDICT_TOL = 1e-3
+"""A tightened problem's coarse analogue is solved roughly (at most 3 Newton iterations, to 1e-3
+of the curve's size): its move only predicts the fine curve's (parking's multiplier stage: 6
+fine iterations from the last curve, 2 from the predicted one)."""
 SNAPSHOT_EVERY = 2
 CONSTRAINT_STAGES = 8
 """At most this many raises of the obstacle, bound or dynamics weights (constraints.py)."""
@@ -228,6 +234,9 @@ class _Run:
         self.limits_penalty = Limits().max_penalty
         self.keep_clear: KeepClear | None = keep_clear
         self.weights = (OBSTACLE_WEIGHT, BOUND_WEIGHT)
+        # The coarse analogue of the last fine problem and its steady state, once the coarse
+        # path settled: resolve() predicts a tightened problem's fine curve from it.
+        self.coarse: tuple[Discretization, np.ndarray] | None = None
 
     def terms(self) -> tuple:
         """The obstacle and control-bound penalties at the current weights (or none)."""
@@ -258,6 +267,7 @@ class _Run:
         the full grid, as the paper's method describes.
         """
         settings, model, grid = problem.solver, self.model, self.grid
+        self.coarse = None
         X0 = initial_curve(problem, model, grid)
         if self.keep_clear is not None:  # around the obstacles when the line crosses one
             X0 = self.keep_clear.initial_curve(problem, X0, grid)
@@ -296,6 +306,7 @@ class _Run:
                                               PTC_GROWTH, PTC_MAX_ITER, on_step, PTC_TOL)
             if not converged:
                 return None
+            X_coarse = X
             X = resampled(X, grid, disc.grid)  # the same ends: the grids share them
             X, its_fine, converged = newton_polish(disc, X, settings, self.check, 1e6)
         except _Stopped as stop:
@@ -306,6 +317,7 @@ class _Run:
             return _Attempt(flow, disc)
         if not converged:
             return None
+        self.coarse = coarse, X_coarse
         self.snapshots_on(disc, pending)
         s, action = history[-1][0], disc.action(X)
         history.append((s, action))
@@ -337,9 +349,17 @@ class _Run:
         return _Attempt(flow, disc)
 
     def resolve(self, disc: Discretization, X: np.ndarray) -> tuple[np.ndarray, int, bool]:
-        """The steady state of a tightened problem from the last one: Newton, else the flow."""
+        """The steady state of a tightened problem from the last one: Newton (first from the
+        curve the coarse grid predicts, when it has one), else the flow."""
         settings = self.problem.solver
-        X_new, its, converged = newton_polish(disc, X, settings, self.check, 1e6)
+        its = 0
+        start = self.predicted(disc, X)
+        if start is not None:
+            X_new, its, converged = newton_polish(disc, start, settings, self.check, 1e6)
+            if converged:
+                return X_new, its, True
+        X_new, more, converged = newton_polish(disc, X, settings, self.check, 1e6)
+        its += more
         if converged:
             return X_new, its, True
         flow = integrate_flow(disc, X, settings, should_stop=self.should_stop,
@@ -348,6 +368,26 @@ class _Run:
             raise _Stopped(flow.status, flow.message.replace('during the flow',
                                                              'while tightening the plan'))
         return flow.curve, its + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
+
+    def predicted(self, disc: Discretization, X: np.ndarray) -> np.ndarray | None:
+        """``X`` moved as the coarse curve moves when the coarse problem changes as the fine
+        one did (its weights, terms and multipliers, these interpolated); None without a
+        coarse curve, or when the move does not lower the fine action.
+
+        Interpolated, the move is smooth and small, unlike the curve itself; Newton then
+        starts close to the tightened steady state.
+        """
+        if self.coarse is None:
+            return None
+        last, X_coarse = self.coarse
+        coarse = last.copy()
+        coarse.d, coarse.terms = disc.d.copy(), disc.terms
+        coarse.shift = resampled_shift(disc, last.grid)
+        moved, _, _ = newton_polish(coarse, X_coarse, self.problem.solver, self.check, 1e6,
+                                    max_iter=PREDICT_ITERATIONS, tol=PREDICT_TOL)
+        self.coarse = coarse, moved
+        start = X + resampled(moved - X_coarse, last.grid, disc.grid)
+        return start if disc.action(start) < disc.action(X) else None
 
     def path_of(self, attempt: _Attempt) -> dict[str, Any]:
         """The fields of the path the attempt's last curve drives, for a plan that failed after

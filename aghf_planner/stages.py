@@ -91,11 +91,16 @@ def refine_grid(disc: Discretization, X: np.ndarray, N: int,
     X_new[0], X_new[-1] = X[0], X[-1]
     new = Discretization(disc.model, grid, fixed_mask(N), penalty_of(disc), disc.terms)
     new.d = disc.d.copy()
+    new.shift = resampled_shift(disc, grid)
+    return new, X_new
+
+
+def resampled_shift(disc: Discretization, grid: np.ndarray) -> np.ndarray:
+    """The multipliers of ``disc`` (per interval) interpolated onto the intervals of ``grid``."""
     mid_old = (disc.grid[:-1] + disc.grid[1:]) / 2
     mid_new = (grid[:-1] + grid[1:]) / 2
-    for i in range(disc.n):
-        new.shift[:, i] = np.interp(mid_new, mid_old, disc.shift[:, i])
-    return new, X_new
+    return np.column_stack([np.interp(mid_new, mid_old, disc.shift[:, i])
+                            for i in range(disc.n)])
 
 
 @dataclass
