@@ -44,11 +44,11 @@ predicted, for at most 60 steps (the parking flow settles in about 30), until a 
 curve by less than 1e-5 of its size: the fine grid's Newton finishes (steps from 1e-2 pick
 another basin for some problems of the problem set; 1e-5 ... 1e-3 and growth 2 ... 3 all
 reach the flow's plan)."""
-PREDICT_ITERATIONS = 3
+PREDICT_ITERATIONS = 2
 PREDICT_TOL = 1e-3
-"""A tightened problem's coarse analogue is solved roughly (at most 3 Newton iterations, to 1e-3
+"""A tightened problem's coarse analogue is solved roughly (at most 2 Newton iterations, to 1e-3
 of the curve's size): its move only predicts the fine curve's (parking's multiplier stage: 6
-fine iterations from the last curve, 2 from the predicted one)."""
+fine iterations from the last curve, 2 from the predicted one; 3 after 1 coarse iteration)."""
 SNAPSHOT_EVERY = 2
 CONSTRAINT_STAGES = 8
 """At most this many raises of the obstacle, bound or dynamics weights (constraints.py)."""
