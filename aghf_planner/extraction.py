@@ -112,22 +112,18 @@ def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndar
                    substeps: int = 1) -> np.ndarray:
     """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes.
 
-    ``dynamics`` is scalar (math-module) code, called on lists; each interval is one call of
-    straight-line code for the system's sizes (:func:`_rk4_interval`): for one path of a few
+    ``dynamics`` is scalar (math-module) code, called on lists; the whole path is one call of
+    straight-line code for the system's sizes (:func:`_rk4_path`): for one path of a few
     states that is several times faster than numpy's small arrays. A value outside its domain
     (log of a negative, 1/0), an overflow or a non-finite state raise :class:`PathDiverged`
     naming the time, instead of a math error.
     """
-    t, U = time.tolist(), controls.tolist()
-    x = [float(v) for v in x0]
-    interval = _rk4_interval(len(x), controls.shape[1])
-    out = [x]
+    t = time.tolist()
+    out = [[float(v) for v in x0]]
     try:
-        for k in range(len(t) - 1):
-            x = interval(dynamics, *x, *U[k], *U[k + 1], (t[k + 1] - t[k]) / substeps, substeps)
-            out.append(x)
+        _rk4_path(len(out[0]), controls.shape[1])(dynamics, t, controls.tolist(), substeps, out)
     except (ArithmeticError, ValueError):
-        pass  # out ends at the step that failed
+        pass  # out ends at the node before the step that failed
     states = np.array(out, dtype=float)
     finite = np.isfinite(states).all(axis=1)
     if len(states) < len(t) or not finite.all():
@@ -137,33 +133,41 @@ def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndar
 
 
 @functools.lru_cache(maxsize=None)
-def _rk4_interval(n: int, m: int):
-    """RK4 over one interval in ``substeps`` steps, the control linear in time, as straight-line
-    code for ``n`` states and ``m`` controls: ``(dynamics, *x, *u0, *u1, h, substeps) -> x``.
+def _rk4_path(n: int, m: int):
+    """RK4 along a path, ``substeps`` steps per interval, the control linear in time on each, as
+    straight-line code for ``n`` states and ``m`` controls: ``(dynamics, t, U, substeps, out)``
+    appends the state at each later node to ``out`` (which holds the first).
 
     The source is made from the two sizes alone (no name or expression of a system is in it).
     """
     def names(prefix: str, count: int) -> str:
-        return ', '.join(f'{prefix}{i}' for i in range(count))
+        return ', '.join(f'{prefix}{i}' for i in range(count)) + (',' if count == 1 else '')
 
     def shifted(by: str, k: str) -> str:
         return ', '.join(f'x{i} + {by} * {k}{i}' for i in range(n))
 
     X = names('x', n)
     lines = [
-        f'def interval(f, {X}, {names("a", m)}, {names("b", m)}, h, s):',
-        *(f'    d{j} = (b{j} - a{j}) / s' for j in range(m)),
-        '    for j in range(s):',
-        *(f'        p{j} = a{j} + j * d{j}; q{j} = p{j} + 0.5 * d{j}; r{j} = p{j} + d{j}'
+        'def path(f, t, U, s, out):',
+        f'    [{X}] = out[-1]',
+        f'    [{names("b", m)}] = U[0]',
+        '    for k in range(1, len(t)):',
+        f'        {names("a", m)} = {names("b", m)}',
+        f'        [{names("b", m)}] = U[k]',
+        '        h = (t[k] - t[k - 1]) / s',
+        *(f'        d{j} = (b{j} - a{j}) / s' for j in range(m)),
+        '        for j in range(s):',
+        *(f'            p{j} = a{j} + j * d{j}; q{j} = p{j} + 0.5 * d{j}; r{j} = p{j} + d{j}'
           for j in range(m)),
-        f'        [{names("k", n)}] = f([{X}], [{names("p", m)}])',
-        f'        [{names("l", n)}] = f([{shifted("0.5 * h", "k")}], [{names("q", m)}])',
-        f'        [{names("m", n)}] = f([{shifted("0.5 * h", "l")}], [{names("q", m)}])',
-        f'        [{names("n", n)}] = f([{shifted("h", "m")}], [{names("r", m)}])',
-        *(f'        x{i} = x{i} + h / 6 * (k{i} + 2 * l{i} + 2 * m{i} + n{i})' for i in range(n)),
-        f'    return [{X}]',
+        f'            [{names("k", n)}] = f([{X}], [{names("p", m)}])',
+        f'            [{names("l", n)}] = f([{shifted("0.5 * h", "k")}], [{names("q", m)}])',
+        f'            [{names("m", n)}] = f([{shifted("0.5 * h", "l")}], [{names("q", m)}])',
+        f'            [{names("n", n)}] = f([{shifted("h", "m")}], [{names("r", m)}])',
+        *(f'            x{i} = x{i} + h / 6 * (k{i} + 2 * l{i} + 2 * m{i} + n{i})'
+          for i in range(n)),
+        f'        out.append([{X}])',
     ]
     namespace: dict = {}
     # Safe to run: the text is this template and two integers, never a user's text.
-    exec(compile('\n'.join(lines), f'<rk4 interval n={n} m={m}>', 'exec'), namespace)
-    return namespace['interval']
+    exec(compile('\n'.join(lines), f'<rk4 path n={n} m={m}>', 'exec'), namespace)
+    return namespace['path']
