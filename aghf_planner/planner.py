@@ -352,42 +352,45 @@ class _Run:
         """The steady state of a tightened problem from the last one: Newton (first from the
         curve the coarse grid predicts, when it has one), else the flow."""
         settings = self.problem.solver
+        start, coarse = self.predicted(disc, X)
         its = 0
-        start = self.predicted(disc, X)
         if start is not None:
             X_new, its, converged = newton_polish(disc, start, settings, self.check, 1e6)
             if converged:
+                self.coarse = coarse
                 return X_new, its, True
         X_new, more, converged = newton_polish(disc, X, settings, self.check, 1e6)
-        its += more
         if converged:
-            return X_new, its, True
+            self.coarse = coarse
+            return X_new, its + more, True
+        self.coarse = None  # no steady state whose coarse analogue it would be
         flow = integrate_flow(disc, X, settings, should_stop=self.should_stop,
                               deadline=self.deadline)
         if flow.status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
             raise _Stopped(flow.status, flow.message.replace('during the flow',
                                                              'while tightening the plan'))
-        return flow.curve, its + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
+        return flow.curve, its + more + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
 
-    def predicted(self, disc: Discretization, X: np.ndarray) -> np.ndarray | None:
+    def predicted(self, disc: Discretization, X: np.ndarray
+                  ) -> tuple[np.ndarray | None, tuple[Discretization, np.ndarray] | None]:
         """``X`` moved as the coarse curve moves when the coarse problem changes as the fine
-        one did (its weights, terms and multipliers, these interpolated); None without a
-        coarse curve, or when the move does not lower the fine action.
+        one did (its weights, terms and multipliers, these interpolated), and that coarse
+        problem with its curve; the start None without a coarse curve, or when the move does
+        not lower the fine action.
 
         Interpolated, the move is smooth and small, unlike the curve itself; Newton then
         starts close to the tightened steady state.
         """
         if self.coarse is None:
-            return None
+            return None, None
         last, X_coarse = self.coarse
         coarse = last.copy()
         coarse.d, coarse.terms = disc.d.copy(), disc.terms
         coarse.shift = resampled_shift(disc, last.grid)
         moved, _, _ = newton_polish(coarse, X_coarse, self.problem.solver, self.check, 1e6,
                                     max_iter=PREDICT_ITERATIONS, tol=PREDICT_TOL)
-        self.coarse = coarse, moved
         start = X + resampled(moved - X_coarse, last.grid, disc.grid)
-        return start if disc.action(start) < disc.action(X) else None
+        return (start if disc.action(start) < disc.action(X) else None), (coarse, moved)
 
     def path_of(self, attempt: _Attempt) -> dict[str, Any]:
         """The fields of the path the attempt's last curve drives, for a plan that failed after

@@ -1,5 +1,7 @@
 """End-to-end plans against the paper, analytic references and independent integration."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -9,6 +11,7 @@ import aghf_planner as ap
 from aghf_planner.model import flow_model
 from aghf_planner.systems import complement_columns, system_from_mapping
 
+PROBLEMS = Path(__file__).parent / 'data' / 'problems'
 PAPER_T = 1.4072
 PAPER_E = 21.1022
 
@@ -61,6 +64,31 @@ def test_parallel_parking_energy_is_the_integral_of_u_squared(parking):
 def test_parallel_parking_action_decreases(parking):
     a = parking.action_history[:, 1]
     assert np.all(np.diff(a) <= 1e-9 * a[0])
+
+
+@pytest.mark.parametrize('name, fewer', [('free_time_parking_x1', True),
+                                         ('car_free_start', True), ('drag_boat', False)])
+def test_the_coarse_prediction_reaches_the_same_tightened_plan_in_fewer_iterations(
+        name, fewer, monkeypatch):
+    """A multiplier stage's Newton starts where the coarse grid predicts: the same steady state,
+    in fewer iterations where the stage moves the curve far (parking: 6 -> 2)."""
+    from aghf_planner import planner
+
+    problem = ap.load_problem(PROBLEMS / f'{name}.yaml')
+    predicted = ap.plan(problem)
+    monkeypatch.setattr(planner._Run, 'predicted', lambda self, disc, X: (None, None))
+    unpredicted = ap.plan(problem)
+
+    def iterations(r):
+        return [s['newton_iterations'] for s in r.stats['stages']]
+
+    assert predicted.status is unpredicted.status is ap.PlanStatus.CONVERGED
+    assert [s['kind'] for s in predicted.stats['stages']] == [
+        s['kind'] for s in unpredicted.stats['stages']]
+    assert predicted.energy == pytest.approx(unpredicted.energy, rel=1e-8)
+    assert predicted.terminal_time == pytest.approx(unpredicted.terminal_time, rel=1e-8)
+    assert (sum(iterations(predicted)) < sum(iterations(unpredicted))) is fewer
+    assert sum(iterations(predicted)) <= sum(iterations(unpredicted))
 
 
 def test_larger_penalty_tightens_the_endpoint():
