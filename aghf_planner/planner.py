@@ -540,6 +540,8 @@ def _stages_note(stages: list) -> str:
 
 def _miss_hint(problem: Problem) -> str:
     if problem.free_terminal_time:
-        return 'try another terminal_time guess or an initial_curve'
+        return ('try another terminal_time guess, an initial_curve, or a fixed terminal_time (a '
+                'free-time minimum-energy problem may have no minimum from this start: its '
+                'energy can fall for ever as T grows)')
     return ('the goal may be unreachable in this time: try a longer terminal_time or '
             'free_terminal_time: true')
