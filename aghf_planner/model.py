@@ -157,6 +157,12 @@ class FlowModel:
         return len(self.names)
 
     @property
+    def affine(self) -> bool:
+        """Whether ``w`` is affine in ``(x, v)`` (h affine, F_bar constant: a linear system with
+        fixed terminal time), so that the discrete action is quadratic in the curve."""
+        return not self.drift[2].nonzero and not self.fbar_terms[1].nonzero
+
+    @property
     def tau_index(self) -> int | None:
         """Index of the true-time state tau (free terminal time only)."""
         return self.n - 2 if self.free_terminal_time else None

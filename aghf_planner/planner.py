@@ -234,8 +234,8 @@ class _Run:
         self.limits_penalty = Limits().max_penalty
         self.keep_clear: KeepClear | None = keep_clear
         self.weights = (OBSTACLE_WEIGHT, BOUND_WEIGHT)
-        # The coarse analogue of the last fine problem and its steady state, once the coarse
-        # path settled: resolve() predicts a tightened problem's fine curve from it.
+        # The coarse problem and its steady state once the coarse path settled: the first
+        # resolve() predicts the tightened problem's fine curve from it.
         self.coarse: tuple[Discretization, np.ndarray] | None = None
 
     def terms(self) -> tuple:
@@ -352,18 +352,17 @@ class _Run:
         """The steady state of a tightened problem from the last one: Newton (first from the
         curve the coarse grid predicts, when it has one), else the flow."""
         settings = self.problem.solver
-        start, coarse = self.predicted(disc, X)
+        start = self.predicted(disc, X)
+        self.coarse = None  # once: the first stage after the flow moves the curve farthest
         its = 0
         if start is not None:
             X_new, its, converged = newton_polish(disc, start, settings, self.check, 1e6)
             if converged:
-                self.coarse = coarse
                 return X_new, its, True
         X_new, more, converged = newton_polish(disc, X, settings, self.check, 1e6)
+        its += more
         if converged:
-            self.coarse = coarse
-            return X_new, its + more, True
-        self.coarse = None  # no steady state whose coarse analogue it would be
+            return X_new, its, True
         flow = integrate_flow(disc, X, settings, should_stop=self.should_stop,
                               deadline=self.deadline)
         if flow.status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
@@ -371,18 +370,20 @@ class _Run:
                                                              'while tightening the plan'))
         return flow.curve, its + more + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
 
-    def predicted(self, disc: Discretization, X: np.ndarray
-                  ) -> tuple[np.ndarray | None, tuple[Discretization, np.ndarray] | None]:
+    def predicted(self, disc: Discretization, X: np.ndarray) -> np.ndarray | None:
         """``X`` moved as the coarse curve moves when the coarse problem changes as the fine
-        one did (its weights, terms and multipliers, these interpolated), and that coarse
-        problem with its curve; the start None without a coarse curve, or when the move does
-        not lower the fine action.
+        one did (its weights, terms and multipliers, these interpolated); None without a
+        coarse curve, or when the move does not lower the fine action.
 
         Interpolated, the move is smooth and small, unlike the curve itself; Newton then
-        starts close to the tightened steady state.
+        starts close to the tightened steady state. Only the first stage after the coarse
+        flow is predicted, and not for a quadratic action: on the problem set it is the one
+        that moves the curve far (6 -> 2 Newton iterations for parking, 4 -> 2 for the
+        free-time gravity problems); later stages, and every stage of a linear system, take 2
+        iterations either way, and the prediction would cost more than it saves.
         """
-        if self.coarse is None:
-            return None, None
+        if self.coarse is None or (self.model.affine and not disc.terms):
+            return None  # a quadratic action: Newton's first step is exact from anywhere
         last, X_coarse = self.coarse
         coarse = last.copy()
         coarse.d, coarse.terms = disc.d.copy(), disc.terms
@@ -390,7 +391,7 @@ class _Run:
         moved, _, _ = newton_polish(coarse, X_coarse, self.problem.solver, self.check, 1e6,
                                     max_iter=PREDICT_ITERATIONS, tol=PREDICT_TOL)
         start = X + resampled(moved - X_coarse, last.grid, disc.grid)
-        return (start if disc.action(start) < disc.action(X) else None), (coarse, moved)
+        return start if disc.action(start) < disc.action(X) else None
 
     def path_of(self, attempt: _Attempt) -> dict[str, Any]:
         """The fields of the path the attempt's last curve drives, for a plan that failed after

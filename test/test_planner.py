@@ -76,7 +76,7 @@ def test_the_coarse_prediction_reaches_the_same_tightened_plan_in_fewer_iteratio
 
     problem = ap.load_problem(PROBLEMS / f'{name}.yaml')
     predicted = ap.plan(problem)
-    monkeypatch.setattr(planner._Run, 'predicted', lambda self, disc, X: (None, None))
+    monkeypatch.setattr(planner._Run, 'predicted', lambda self, disc, X: None)
     unpredicted = ap.plan(problem)
 
     def iterations(r):
