@@ -96,6 +96,16 @@ def _pair_pattern(N: int, n: int) -> tuple[np.ndarray, ...]:
                                       flat[1::2].ravel()))
 
 
+@functools.lru_cache(maxsize=16)
+def _kept_entries(N: int, n: int, free_bytes: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """1 for the entries of the even intervals' Hessian blocks (then the odd ones') in a free
+    row and a free column, else 0 (held entries become identity rows and columns)."""
+    free = np.frombuffer(free_bytes, dtype=bool)
+    rows, cols = _pair_pattern(N, n)[:2]
+    keep = (free[rows] & free[cols]).astype(float).reshape(N - 1, -1)
+    return _frozen(keep[0::2].ravel()), _frozen(keep[1::2].ravel())
+
+
 def _frozen(a: np.ndarray) -> np.ndarray:
     """``a`` made read-only: the cached patterns are shared by every discretisation."""
     a.flags.writeable = False
@@ -114,8 +124,10 @@ class Discretization:
         self.n = model.n
         self.dt = np.diff(self.grid)
         self._inv_dt = (1.0 / self.dt)[:, None]
+        self._half_dt = 0.5 * self.dt[:, None]
         self.fixed = np.asarray(fixed, dtype=bool).reshape(self.N, self.n)
         self.free = ~self.fixed.ravel()
+        self._free_float, self._fixed_float = _frozen(self.free * 1.0), _frozen(~self.free * 1.0)
         self.d = model.weights(penalty)
         # The augmented-Lagrangian target of w on every interval: the action penalises
         # w - shift, so a multiplier update (shift -= w on the penalised components) drives the
@@ -128,8 +140,8 @@ class Discretization:
         self._to_z, self._to_z_T = _to_midpoint_and_slope(self.dt.tobytes(), self.n)
         rows, cols, flat_even, flat_odd = _pair_pattern(self.N, self.n)
         self._pattern = rows, cols
-        keep = (self.free[rows] & self.free[cols]).astype(float).reshape(self.N - 1, -1)
-        self._banded_index = flat_even, flat_odd, keep[0::2].ravel(), keep[1::2].ravel()
+        self._banded_index = flat_even, flat_odd, *_kept_entries(self.N, self.n,
+                                                                 self.free.tobytes())
 
     def copy(self) -> Discretization:
         """A copy whose weights and multipliers can change without touching this one."""
@@ -178,21 +190,22 @@ class Discretization:
         xb, v = self.midpoints(X)
         n = self.n
         w, J, S = self.model.residual_derivatives(xb, v, 2 if with_hessian else 1)
-        dw = (w - self.shift) * self.d
-        gL = 2 * np.matmul(dw[:, None, :], J)[:, 0, :]
+        d2 = 2 * self.d  # the action's factor 2, folded into the weights once
+        dw2 = (w - self.shift) * d2
+        gL = np.matmul(dw2[:, None, :], J)[:, 0, :]
         extra = [t.derivatives(xb, w, J, S, 2 if with_hessian else 1) for t in self.terms]
         for gz, _ in extra:
             gL = gL + gz
-        gx, gv = gL[:, :n], gL[:, n:]
-        half = 0.5 * self.dt[:, None] * gx
+        gv = gL[:, n:]
+        half = self._half_dt * gL[:, :n]
         g = np.zeros((self.N, n))
-        g[:-1] += half - gv
+        g[:-1] = half - gv
         g[1:] += half + gv
         if not with_hessian:
             return g
-        HL = 2 * (np.matmul(J.transpose(0, 2, 1) * self.d, J)
-                  + np.matmul(dw[:, None, :], S.reshape(len(dw), n, -1)).reshape(
-                      len(dw), 2 * n, 2 * n))
+        K = len(dw2)
+        HL = np.matmul(J.transpose(0, 2, 1) * d2, J)
+        HL += np.matmul(dw2[:, None, :], S.reshape(K, n, -1)).reshape(K, 2 * n, 2 * n)
         for _, Hz in extra:
             HL = HL + Hz
         return g, np.matmul(self._to_z_T, np.matmul(HL, self._to_z))
@@ -243,7 +256,7 @@ class Discretization:
         out = ab.ravel()
         out[flat_even] = blocks[0::2].ravel() * keep_even
         out[flat_odd] += blocks[1::2].ravel() * keep_odd
-        ab[2 * self.bandwidth] += np.where(self.free, shift, 1.0)
+        ab[2 * self.bandwidth] += shift * self._free_float + self._fixed_float
         return ab
 
     @property
@@ -550,8 +563,9 @@ def newton_polish(
         if fresh:  # a rejected step leaves X, so its gradient and Hessian, as they were
             g, blocks = disc.gradient(X, with_hessian=True)
             g = g.ravel() * free
-        step = -lu.solve(lu.factor_symmetric(disc.banded(blocks, mu * mass)), g)
-        X_new, A_new, rho = _try_step(disc, X, A, g, step, mu * mass)
+        shift = mu * mass
+        step = -lu.solve(lu.factor_symmetric(disc.banded(blocks, shift)), g)
+        X_new, A_new, rho = _try_step(disc, X, A, g, step, shift)
         if rho is None:  # a step that is not finite: a shorter one
             mu, fresh = max(10 * mu, 1e-2), False
             continue

@@ -64,6 +64,7 @@ class ArrayFunction:
         self.nonzero = bool(index)
         self._fn = fn
         self._varying: int | None = None  # how many leading values are arrays (first call)
+        self._stacked = False
 
     def record(self) -> dict[str, Any]:
         """The compiled function as data (JSON-able), for the disk cache."""
@@ -94,6 +95,11 @@ class ArrayFunction:
                 self._varying = _leading_arrays(values)
                 self._columns = (np.array(self._index[: self._varying], dtype=np.intp),
                                  np.array(self._index[self._varying:], dtype=np.intp))
+                # every entry an array, in order, of a vector: the stacked values are the rows
+                self._stacked = (len(self.shape) == 1 and self._varying == self.size
+                                 and self._index == list(range(self.size)))
+            if self._stacked:
+                return np.array(values).T
             k = self._varying
             if k >= 0:
                 varying, constant = self._columns
