@@ -4,7 +4,8 @@
 
 Measures: the parallel-parking free-terminal-time plan (whole plan: flow + polish + extraction +
 integrated path, derivation cached) against CasADi + IPOPT direct collocation (degree 3, 100
-intervals, free T; build + solve, and built once then re-solved) on the same problem; the cold
+intervals, free T; build + solve, built once then re-solved, and that re-solve alternated one by
+one with the AGHF plan for their ratio, as this VM's speed drifts) on the same problem; the cold
 first plan of a new process and the whole CLI process, with the model cache warm and off
 (bench/bench_cold.py); both flow forms, the flow alone (no coarse grid) and the paper's runaway
 guess T_g = 10; time against grid points and against state dimension.
@@ -99,6 +100,30 @@ def collocation(repeats: int) -> dict | None:
                         'iterations': resolved[-1].iterations}}
 
 
+def head_to_head(repeats: int) -> dict | None:
+    """The AGHF parking plan and CasADi's re-solve of the NLP built once, alternated one by one
+    (this VM's speed drifts by half over minutes; alternating, both see the same drift): the
+    medians and the median of the per-pair ratios."""
+    try:
+        from bench.collocation import SEMICIRCLE_TIME, T_BOUNDS, parking_guess, parking_nlp
+    except ImportError as exc:
+        return {'error': str(exc)}
+    problem = ap.load_problem('parallel_parking')
+    nlp, guess = parking_nlp(), parking_guess(SEMICIRCLE_TIME)
+    pairs = []
+    for _ in range(repeats + 1):  # the first pair warms both up
+        t0 = time.perf_counter()
+        ap.plan(problem)
+        ours = time.perf_counter() - t0
+        theirs = nlp.solve(terminal_time=SEMICIRCLE_TIME, guess=guess,
+                           t_bounds=T_BOUNDS).solve_seconds
+        pairs.append((ours, theirs))
+    pairs = pairs[1:]
+    return {'pairs': len(pairs), 'aghf_s': statistics.median(a for a, _ in pairs),
+            'resolve_s': statistics.median(b for _, b in pairs),
+            'ratio': statistics.median(b / a for a, b in pairs)}
+
+
 def grid_scaling(points: list[int], repeats: int) -> list[dict]:
     out = []
     for N in points:
@@ -137,7 +162,8 @@ def main() -> None:
     args = ap_.parse_args()
     reps = 3 if args.quick else args.repeats
     results = {'parking': parking(reps), 'cold': cold(3 if args.quick else 7),
-               'collocation': collocation(3 if args.quick else 5)}
+               'collocation': collocation(3 if args.quick else 5),
+               'head_to_head': head_to_head(5 if args.quick else 4 * args.repeats)}
     results['grid'] = grid_scaling([50, 100, 200, 400, 800, 1600], max(3, reps // 4))
     results['dimension'] = dimension_scaling([2, 4, 6, 8, 10, 12], max(3, reps // 4))
     plain = results['parking']['forms']['plain']
@@ -162,6 +188,11 @@ def main() -> None:
         print(f"\nspeed-up of the AGHF plan over collocation: "
               f"{col['median_s'] / plain['median_s']:.1f}x (build + solve), "
               f"{res['median_s'] / plain['median_s']:.1f}x (re-solve)")
+        duel = results['head_to_head']
+        if duel and 'ratio' in duel:
+            print(f"\nhead to head, one AGHF plan and one CasADi re-solve in turn "
+                  f"({duel['pairs']} pairs): AGHF {duel['aghf_s'] * 1e3:.1f} ms, re-solve "
+                  f"{duel['resolve_s'] * 1e3:.1f} ms, median ratio {duel['ratio']:.2f}x")
     elif col:
         print(f"\ncollocation baseline not run: {col['error']}")
     print('\n## Cold start (new processes; CPU medians)\n')
