@@ -52,6 +52,10 @@ GONE_AFTER = 5.0
 SERVER_CHECK_PERIOD = 1.0
 # Seconds past a plan's own time limit that a client waits for its answer.
 ANSWER_MARGIN = 60.0
+# Seconds a client spins, once it has first discovered the node, before it says ready: the node
+# must match this client's reader as well, and an answer it sends first (rmw_fastrtps waits
+# about 0.1 s for the match) can be lost on a loaded machine (once in a full test run).
+DISCOVERY_SETTLE = 0.25
 
 
 class ClientError(Exception):
@@ -366,20 +370,31 @@ class PlannerClient:
                                    cancel_service_qos_profile=CLIENT_QOS)
         self.action_name = self.node.resolve_service_name(f'{planner}/plan_motion')
         self._task: PlanTask | None = None
+        self._settled = False  # discovery has settled once (wait_until_ready)
 
     # --- readiness and spinning ----------------------------------------------------------------
     def wait_until_ready(self, timeout: float = 10.0, *, action: bool = True,
-                         service: bool = True) -> bool:
-        """True once the node's service and action (those asked for) are discovered."""
+                         service: bool = True, settle: float = DISCOVERY_SETTLE) -> bool:
+        """True once the node's service and action (those asked for) are discovered, and, the
+        first time, ``settle`` s more (:data:`DISCOVERY_SETTLE`: discovery both ways)."""
         deadline = time.monotonic() + timeout
         while True:
             ok = ((not service or self.service.service_is_ready())
                   and (not action or self.action.server_is_ready()))
             if ok:
+                if not self._settled:
+                    self._settled = True
+                    self.spin_for(settle)
                 return True
             if time.monotonic() >= deadline:
                 return False
             self.executor.spin_once(timeout_sec=0.05)
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin this client's executor for ``seconds``."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0)))
 
     def spin_once(self, timeout: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=timeout)

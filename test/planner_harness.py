@@ -155,14 +155,12 @@ class PlannerClient(ros_client.PlannerClient):
 
     def wait_for_planner(self, planner: PlannerProcess, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
-        while not self.wait_until_ready(0.5):
+        # The client settles discovery both ways once ready; tests run on a loaded machine, so
+        # longer than the client's default.
+        while not self.wait_until_ready(0.5, settle=DISCOVERY_SETTLE):
             assert planner.alive(), f'the node exited:\n{planner.output()}'
             assert time.monotonic() < deadline, (
                 f'the planner was not discovered in {timeout:g} s:\n{planner.output()}')
-        # Discovered here is not yet discovered there: a response the node sends before it has
-        # matched this client's reader can be lost (once in a full run: a goal response never
-        # came). Let discovery settle both ways before the first request.
-        self.spin_until(lambda: False, DISCOVERY_SETTLE)
 
     def spin_until(self, condition, timeout: float) -> bool:
         """Spin until ``condition()`` holds; False if ``timeout`` seconds pass first."""

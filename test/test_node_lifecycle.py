@@ -125,6 +125,27 @@ def test_an_idle_node_exits_promptly(ros_env, rclpy_context, tmp_path, signum):
     assert node.process.returncode == 0 and 'Traceback' not in node.output(), node.output()
 
 
+def test_the_client_lets_discovery_settle_once_before_its_first_request(
+        ros_env, rclpy_context, tmp_path):
+    # Discovered by the client is not yet discovered by the node: wait_until_ready spins the
+    # settle time once, after the first discovery, and not again.
+    node = PlannerProcess(ros_env, tmp_path / 'node.log', PARAMS_FILE)
+    client = PlannerClient()
+    try:
+        assert client.spin_until(client.service.service_is_ready, 30), node.output()
+        t0 = time.monotonic()
+        assert client.wait_until_ready(30, settle=0.4), node.output()
+        first = time.monotonic() - t0
+        t0 = time.monotonic()
+        assert client.wait_until_ready(30, settle=0.4)
+        again = time.monotonic() - t0
+        assert first >= 0.4 > again, (first, again)
+        assert client.plan(parking_mapping()).success
+    finally:
+        client.destroy()
+        node.stop()
+
+
 def test_a_request_while_the_solver_process_starts_waits_only_its_own_timeout(
         ros_env, rclpy_context, tmp_path):
     # With the model cache off the solver process derives every built-in model (seconds)
