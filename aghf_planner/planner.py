@@ -368,7 +368,7 @@ class _Run:
         if flow.status in (PlanStatus.CANCELLED, PlanStatus.TIMEOUT):
             raise _Stopped(flow.status, flow.message.replace('during the flow',
                                                              'while tightening the plan'))
-        return flow.curve, its + more + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
+        return flow.curve, its + flow.polish_iterations, flow.status == PlanStatus.CONVERGED
 
     def predicted(self, disc: Discretization, X: np.ndarray) -> np.ndarray | None:
         """``X`` moved as the coarse curve moves when the coarse problem changes as the fine
@@ -382,7 +382,9 @@ class _Run:
         free-time gravity problems); later stages, and every stage of a linear system, take 2
         iterations either way, and the prediction would cost more than it saves.
         """
-        if self.coarse is None or (self.model.affine and not disc.terms):
+        if self.coarse is None or disc.N != len(self.grid):
+            return None  # a grid stage: the coarse problem does not change
+        if self.model.affine and not disc.terms:
             return None  # a quadratic action: Newton's first step is exact from anywhere
         last, X_coarse = self.coarse
         coarse = last.copy()

@@ -376,16 +376,18 @@ class PlannerClient:
     def wait_until_ready(self, timeout: float = 10.0, *, action: bool = True,
                          service: bool = True, settle: float = DISCOVERY_SETTLE) -> bool:
         """True once the node's service and action (those asked for) are discovered, and, the
-        first time, ``settle`` s more (:data:`DISCOVERY_SETTLE`: discovery both ways)."""
+        first time (again after the node was gone), ``settle`` s more within ``timeout``
+        (:data:`DISCOVERY_SETTLE`: discovery both ways)."""
         deadline = time.monotonic() + timeout
         while True:
             ok = ((not service or self.service.service_is_ready())
                   and (not action or self.action.server_is_ready()))
             if ok:
-                if not self._settled:
+                if not self._settled:  # within the timeout
                     self._settled = True
-                    self.spin_for(settle)
+                    self.spin_for(min(settle, max(deadline - time.monotonic(), 0.0)))
                 return True
+            self._settled = False  # gone (or not yet there): settle again once it is back
             if time.monotonic() >= deadline:
                 return False
             self.executor.spin_once(timeout_sec=0.05)

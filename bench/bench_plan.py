@@ -111,13 +111,14 @@ def head_to_head(repeats: int) -> dict | None:
     problem = ap.load_problem('parallel_parking')
     nlp, guess = parking_nlp(), parking_guess(SEMICIRCLE_TIME)
     pairs = []
-    for _ in range(repeats + 1):  # the first pair warms both up
+    for _ in range(max(repeats, 1) + 1):  # the first pair warms both up
         t0 = time.perf_counter()
-        ap.plan(problem)
+        plan = ap.plan(problem)
         ours = time.perf_counter() - t0
-        theirs = nlp.solve(terminal_time=SEMICIRCLE_TIME, guess=guess,
-                           t_bounds=T_BOUNDS).solve_seconds
-        pairs.append((ours, theirs))
+        solved = nlp.solve(terminal_time=SEMICIRCLE_TIME, guess=guess, t_bounds=T_BOUNDS)
+        if not (plan.success and solved.success):
+            return {'error': f'a plan failed: AGHF {plan.status.name}, IPOPT {solved.status}'}
+        pairs.append((ours, solved.solve_seconds))
     pairs = pairs[1:]
     return {'pairs': len(pairs), 'aghf_s': statistics.median(a for a, _ in pairs),
             'resolve_s': statistics.median(b for _, b in pairs),
@@ -193,6 +194,8 @@ def main() -> None:
             print(f"\nhead to head, one AGHF plan and one CasADi re-solve in turn "
                   f"({duel['pairs']} pairs): AGHF {duel['aghf_s'] * 1e3:.1f} ms, re-solve "
                   f"{duel['resolve_s'] * 1e3:.1f} ms, median ratio {duel['ratio']:.2f}x")
+        elif duel:
+            print(f"\nhead to head not run: {duel['error']}")
     elif col:
         print(f"\ncollocation baseline not run: {col['error']}")
     print('\n## Cold start (new processes; CPU medians)\n')

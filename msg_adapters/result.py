@@ -166,7 +166,8 @@ def path_from_result(result: PlanResult, pose_map: Mapping[str, str], frame_id: 
     path = Path()
     path.header.frame_id = frame_id
     path.header.stamp = stamp
-    states = np.asarray(result.states, dtype=float).reshape(len(result.time), -1)
+    states = np.asarray(result.states, dtype=float).reshape(len(result.time),
+                                                             len(result.state_names))
     _offsets, rows = pose_arrays(result.time, states, pose_index(pose_map, result.state_names))
     path.poses = _POSES(*_stamps(_time_ns(stamp), result.time), frame_id, rows.tolist())
     return path
@@ -182,9 +183,10 @@ def trajectory_from_result(result: PlanResult, frame_id: str, stamp: Time) -> Co
     msg.terminal_time = float(result.terminal_time)
     msg.energy = float(result.energy)
     K = len(result.time)
+    m, n = len(result.control_names), len(result.state_names)
     msg.points = _POINTS(*_stamps(0, result.time),
-                         np.asarray(result.controls, dtype=float).reshape(K, -1).tolist(),
-                         np.asarray(result.states, dtype=float).reshape(K, -1).tolist())
+                         np.asarray(result.controls, dtype=float).reshape(K, m).tolist(),
+                         np.asarray(result.states, dtype=float).reshape(K, n).tolist())
     return msg
 
 

@@ -241,6 +241,8 @@ def test_failed_and_early_stopped_results(answer_type):
     assert answer.error_code == ma.ErrorCode.SOLVER_FAILED
     assert answer.error_msg == 'the flow diverged; not recorded: no folder'
     assert len(answer.path.poses) == 0 and math.isnan(answer.terminal_time)
+    assert len(ma.path_from_result(failed, {}, 'map', Time()).poses) == 0
+    assert len(ma.trajectory_from_result(failed, 'map', Time()).points) == 0
     stopped = PlanResult(success=True, status=PlanStatus.MAX_S_REACHED, message='reached s_max')
     answer = ma.fill_answer(answer_type(), stopped, pose_map={}, frame_id='map', stamp=Time())
     assert (answer.error_code, answer.error_msg) == (ma.ErrorCode.NONE, 'reached s_max')

@@ -154,7 +154,7 @@ def test_a_request_while_the_solver_process_starts_waits_only_its_own_timeout(
                           PARAMS_FILE)
     client = PlannerClient()
     try:
-        assert client.wait_until_ready(30), node.output()  # at once: no settling
+        assert client.wait_until_ready(30, settle=0.0), node.output()  # at once: no settling
         assert not re.search(r'solver process \d+ ready', node.output()), 'started too fast'
         request = parking_request()
         request.timeout = 0.5
