@@ -97,10 +97,7 @@ def refine_grid(disc: Discretization, X: np.ndarray, N: int,
 
 def resampled_shift(disc: Discretization, grid: np.ndarray) -> np.ndarray:
     """The multipliers of ``disc`` (per interval) interpolated onto the intervals of ``grid``."""
-    mid_old = (disc.grid[:-1] + disc.grid[1:]) / 2
-    mid_new = (grid[:-1] + grid[1:]) / 2
-    return np.column_stack([np.interp(mid_new, mid_old, disc.shift[:, i])
-                            for i in range(disc.n)])
+    return resampled(disc.shift, (disc.grid[:-1] + disc.grid[1:]) / 2, (grid[:-1] + grid[1:]) / 2)
 
 
 @dataclass

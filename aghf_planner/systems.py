@@ -397,8 +397,6 @@ def _complement_along(system: System, points: np.ndarray, constant: bool) -> tup
 
     n, m = system.n, system.m
     points = np.atleast_2d(np.asarray(points, dtype=float))
-    if constant:
-        points = points[:1]
     with np.errstate(all='ignore'):
         F = np.stack([np.array(_inputs_function(system)(*x), dtype=float) for x in points])
     finite = np.all(np.isfinite(F), axis=(1, 2))

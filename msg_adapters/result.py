@@ -146,13 +146,11 @@ def _points_public(secs: list[int], nanosecs: list[int], controls: list[list[flo
 _POSES, _POINTS = (_poses_direct, _points_direct) if _DIRECT else (_poses_public, _points_public)
 
 
-def _stamps(start_ns: int, time: np.ndarray) -> tuple[list[int], list[int]]:
-    """The seconds and nanoseconds of ``start_ns`` + each of ``time`` (s), in integer ns.
-
-    Rounded half to even; the sums stay far inside int64 for any plan :func:`unstampable`
-    lets through.
-    """
-    ns = start_ns + offsets_ns(time)
+def _stamps(start_ns: int, offsets: np.ndarray) -> tuple[list[int], list[int]]:
+    """The seconds and nanoseconds of ``start_ns`` + each of ``offsets`` (integer ns, from
+    :func:`offsets_ns`: rounded half to even); the sums stay far inside int64 for any plan
+    :func:`unstampable` lets through."""
+    ns = start_ns + offsets
     return (ns // NS).tolist(), (ns % NS).tolist()
 
 
@@ -168,8 +166,8 @@ def path_from_result(result: PlanResult, pose_map: Mapping[str, str], frame_id: 
     path.header.stamp = stamp
     states = np.asarray(result.states, dtype=float).reshape(len(result.time),
                                                              len(result.state_names))
-    _offsets, rows = pose_arrays(result.time, states, pose_index(pose_map, result.state_names))
-    path.poses = _POSES(*_stamps(_time_ns(stamp), result.time), frame_id, rows.tolist())
+    offsets, rows = pose_arrays(result.time, states, pose_index(pose_map, result.state_names))
+    path.poses = _POSES(*_stamps(_time_ns(stamp), offsets), frame_id, rows.tolist())
     return path
 
 
@@ -184,7 +182,7 @@ def trajectory_from_result(result: PlanResult, frame_id: str, stamp: Time) -> Co
     msg.energy = float(result.energy)
     K = len(result.time)
     m, n = len(result.control_names), len(result.state_names)
-    msg.points = _POINTS(*_stamps(0, result.time),
+    msg.points = _POINTS(*_stamps(0, offsets_ns(result.time)),
                          np.asarray(result.controls, dtype=float).reshape(K, m).tolist(),
                          np.asarray(result.states, dtype=float).reshape(K, n).tolist())
     return msg
