@@ -43,7 +43,7 @@ def extract(disc: Discretization, X: np.ndarray, substeps: int = 1,
     controls = _nodal(time, u_mid)
     if control_bounds is not None:
         controls = np.clip(controls, control_bounds[:, 0], control_bounds[:, 1])
-    states = integrate_path(model.dynamics, X[0, : model.system.n], time, controls, substeps)
+    states = drive(model, X[0, : model.system.n], time, controls, substeps)
     return Extraction(
         time=time,
         controls=controls,
@@ -62,8 +62,7 @@ def slip_path_end(disc: Discretization, X: np.ndarray, substeps: int = 1) -> np.
     model = disc.model
     time, u_mid, c_mid = _true_inputs(disc, X)
     inputs = _nodal(time, np.hstack([u_mid, c_mid]))
-    return integrate_path(model.slip_dynamics, X[0, : model.system.n], time, inputs,
-                          substeps)[-1]
+    return drive(model, X[0, : model.system.n], time, inputs, substeps, slip=True)[-1]
 
 
 def midpoint_controls(disc: Discretization, X: np.ndarray) -> np.ndarray:
@@ -108,6 +107,18 @@ class PathDiverged(ArithmeticError):
         self.time = time
 
 
+def drive(model, x0: np.ndarray, time: np.ndarray, inputs: np.ndarray, substeps: int = 1,
+          slip: bool = False) -> np.ndarray:
+    """:func:`integrate_path` of the model's dynamics (``slip``: driven by the controls and the
+    slip), by its compiled kernel when it has one; the same steps and the same errors."""
+    kernel = model.kernel
+    if kernel is None:
+        return integrate_path(model.slip_dynamics if slip else model.dynamics, x0, time, inputs,
+                              substeps)
+    with np.errstate(all='ignore'):  # a state that leaves the domain is not finite: raised
+        return _finite(kernel.path(slip, x0, time, inputs, substeps), time)
+
+
 def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndarray,
                    substeps: int = 1) -> np.ndarray:
     """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes.
@@ -123,12 +134,17 @@ def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndar
     try:
         _rk4_path(len(out[0]), controls.shape[1])(dynamics, t, controls.tolist(), substeps, out)
     except (ArithmeticError, ValueError):
-        pass  # out ends at the node before the step that failed
-    states = np.array(out, dtype=float)
+        out.append([np.nan] * len(out[0]))  # the node of the step that failed
+    return _finite(np.array(out, dtype=float), time)
+
+
+def _finite(states: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """``states`` when every node's is finite, else :class:`PathDiverged` at the node before the
+    first that is not (or where the states end, short of the last node)."""
     finite = np.isfinite(states).all(axis=1)
-    if len(states) < len(t) or not finite.all():
+    if len(states) < len(time) or not finite.all():
         bad = len(states) if finite.all() else int(np.argmin(finite))  # the first bad node
-        raise PathDiverged(t[max(bad - 1, 0)])
+        raise PathDiverged(float(time[max(bad - 1, 0)]))
     return states
 
 

@@ -142,6 +142,8 @@ class Discretization:
         self._pattern = rows, cols
         self._banded_index = flat_even, flat_odd, *_kept_entries(self.N, self.n,
                                                                  self.free.tobytes())
+        # The compiled action, gradient and Hessian (None: numpy), for a curve without terms.
+        self.kernel = model.kernel
 
     def copy(self) -> Discretization:
         """A copy whose weights and multipliers can change without touching this one."""
@@ -161,6 +163,8 @@ class Discretization:
 
     def action(self, X: np.ndarray) -> float:
         """The discrete action ``A_h(X)``."""
+        if self.kernel is not None and not self.terms:
+            return self.kernel.action(X, self.dt, self.d, self.shift)
         xb, v = self.midpoints(X)
         w = self.model.residual(xb, v)
         cost = (w - self.shift) ** 2 @ self.d
@@ -187,6 +191,9 @@ class Discretization:
         ``(x_k, x_{k+1})``: overlapping on the diagonal, they add up to the block-tridiagonal
         Hessian.
         """
+        if self.kernel is not None and not self.terms:
+            g, blocks = self.kernel.gradient(X, self.dt, self.d, self.shift, with_hessian)
+            return (g, blocks) if with_hessian else g
         xb, v = self.midpoints(X)
         n = self.n
         w, J, S = self.model.residual_derivatives(xb, v, 2 if with_hessian else 1)
@@ -251,6 +258,8 @@ class Discretization:
 
         Rows and columns of held entries become identity rows, so the solution keeps them.
         """
+        if self.kernel is not None:
+            return self.kernel.banded(blocks, self._free_float, shift, self.bandwidth)
         flat_even, flat_odd, keep_even, keep_odd = self._banded_index
         ab = np.zeros((3 * self.bandwidth + 1, self.N * self.n))
         out = ab.ravel()

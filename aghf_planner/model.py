@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import model_cache
+from . import kernels, model_cache
 from .systems import System, compiled_inputs, complement_matrix
 
 if TYPE_CHECKING:  # sympy is imported only to derive a model, never for a cached one
@@ -143,6 +143,8 @@ class FlowModel:
     dynamics: Callable[..., list]
     slip_dynamics: Callable[..., list]
     closed_form: tuple[ArrayFunction, ArrayFunction, ArrayFunction, ArrayFunction] | None = None
+    kernel_source: str | None = None
+    """C source of the closed form's action, gradient and Hessian (:mod:`.kernels`), or None."""
     origin: str = field(default='derived', compare=False)
     """How this process got the model: 'derived' (sympy) or 'disk' (the model cache)."""
 
@@ -156,6 +158,11 @@ class FlowModel:
             return 'memory'
         _serve(self)
         return self.origin
+
+    @property
+    def kernel(self) -> kernels.Kernel | None:
+        """The compiled kernel of this model (compiled on first use), or None: numpy then."""
+        return kernels.load(self.kernel_source, self.n, self.system.n, self.system.m)
 
     @property
     def n(self) -> int:
@@ -279,7 +286,7 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
 
 
 def warm_up() -> int:
-    """Derive (or load) the model of every built-in system, fixed and free terminal time.
+    """Derive (or load) the model and kernel of every built-in system, fixed and free time.
 
     For a long-lived process (the node's solver process): its first plan of a built-in system
     then finds the model in memory. Returns how many models are ready.
@@ -291,7 +298,8 @@ def warm_up() -> int:
         system = get_system(name)
         columns = complement_columns(system, np.zeros(system.n))
         for free_terminal_time in (False, True):
-            _serve(flow_model(system, free_terminal_time, columns))
+            model = _serve(flow_model(system, free_terminal_time, columns))
+            model.kernel  # noqa: B018 - compiled (or loaded) now, not on a first request
             ready += 1
     return ready
 
@@ -394,6 +402,8 @@ def derive_flow_model(system: System, free_terminal_time: bool, columns: tuple[i
     u = [sympy.Symbol(f'{_INTERNAL}u{i}', real=True) for i in range(m)]
     c = [sympy.Symbol(f'{_INTERNAL}c{i}', real=True) for i in range(n - m)]
     f_true = sympy.Matrix(system.drift) + sympy.Matrix(system.inputs) * sympy.Matrix(u)
+    f_slip = f_true + Fc_true * sympy.Matrix(c)
+    states = list(system.symbols)
     return FlowModel(
         system=system,
         free_terminal_time=free_terminal_time,
@@ -402,10 +412,9 @@ def derive_flow_model(system: System, free_terminal_time: bool, columns: tuple[i
         control_slice=slice(n_pen, n_pen + m),
         drift=_with_derivatives(list(h), (len(x),), x),
         fbar_terms=_with_derivatives(list(fbar), fbar.shape, x),
-        closed_form=_closed_form(fbar, h, x),
-        dynamics=_lambdify([list(system.symbols), u], list(f_true), ['math', 'numpy']),
-        slip_dynamics=_lambdify([list(system.symbols), u + c],
-                                list(f_true + Fc_true * sympy.Matrix(c)), ['math', 'numpy']),
+        **_closed_form(fbar, h, x, ((states, u, list(f_true)), (states, u + c, list(f_slip)))),
+        dynamics=_lambdify([states, u], list(f_true), ['math', 'numpy']),
+        slip_dynamics=_lambdify([states, u + c], list(f_slip), ['math', 'numpy']),
     )
 
 
@@ -418,9 +427,11 @@ too fast (bench/bench_derivation.py: one column whose entries all depend on ever
 34 s at n = 8 in closed form, 1.3 s without)."""
 
 
-def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
-    """``F_bar^{-1}``, ``w``, ``(w, dw/dz)`` and ``(w, dw/dz, d2w/dz2)`` from the symbolic
-    inverse, or None (see above).
+def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol], paths: tuple
+                 ) -> dict:
+    """``closed_form``: ``F_bar^{-1}``, ``w``, ``(w, dw/dz)`` and ``(w, dw/dz, d2w/dz2)`` from
+    the symbolic inverse, and ``kernel_source``, the C source of the same and of the ``paths``'
+    dynamics (see :func:`kernels.kernel_source`); none of them (see above).
 
     The inverse is ``LUsolve`` of the identity, what ``inv(method='LU')`` computes, without its
     invertibility check (a ``simplify`` of the determinant, which imports sympy.physics, 0.1 s):
@@ -428,10 +439,12 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     """
     import sympy
 
+    from . import codegen
+
     dim = len(x)
     varying = sum(1 for e in fbar for xi in e.free_symbols if not xi.name.startswith(_INTERNAL))
     if varying > SYMBOLIC_INVERSE_ENTRIES * dim:
-        return None
+        return {}
     v = [sympy.Symbol(f'{_INTERNAL}v{i}', real=True) for i in range(dim)]
     z = x + v
     inverse = fbar.LUsolve(sympy.eye(dim))
@@ -439,13 +452,15 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol]):
     jac = w.jacobian(z)
     hess = [jac[i, :].jacobian(z) for i in range(dim)]
     first = list(w) + list(jac)
-    return (
+    second = [codegen.almost_everywhere(e) for H in hess for e in H]
+    return {'closed_form': (
         ArrayFunction(list(inverse), (dim, dim), x),
         ArrayFunction(list(w), (dim,), z),
         ArrayFunction(first, (len(first),), z),
         # w, dw/dz and d2w/dz2 in one function: one call, their common subexpressions once
-        ArrayFunction(first + [e for H in hess for e in H], (len(first) + 4 * dim**3,), z),
-    )
+        ArrayFunction(first + second, (len(first) + 4 * dim**3,), z),
+    ), 'kernel_source': kernels.kernel_source(
+        *([codegen.almost_everywhere(e) for e in part] for part in (w, jac)), second, z, *paths)}
 
 
 def _gradient(expr: sympy.Expr, x: list[sympy.Symbol]) -> list[sympy.Expr]:

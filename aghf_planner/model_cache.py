@@ -45,7 +45,7 @@ FILENAME = '<aghf-model-cache>'
 # Modules whose names the generated code may use; a name bound to anything else is not cached.
 _REFERENCE_MODULES = ('numpy', 'math', 'functools', 'builtins')
 # The modules whose source decides what a derivation produces.
-_VERSIONED_MODULES = ('model', 'model_cache', 'systems', 'expressions', 'codegen')
+_VERSIONED_MODULES = ('model', 'model_cache', 'systems', 'expressions', 'codegen', 'kernels')
 
 
 class UncacheableError(ValueError):
@@ -72,14 +72,14 @@ def cache_dir() -> Path | None:
     except OSError as exc:
         _warn_once(f'model cache {path}: {exc.strerror or exc}; the cache is off')
         return None
-    problem = _unsafe(info, stat.S_ISDIR)
+    problem = unsafe(info, stat.S_ISDIR)
     if problem:
         _warn_once(f'model cache {path}: {problem}; the cache is off')
         return None
     return path
 
 
-def _unsafe(info: os.stat_result, kind: Callable[[int], bool]) -> str:
+def unsafe(info: os.stat_result, kind: Callable[[int], bool]) -> str:
     """Why a folder or file is not trusted ('' when it is): kind, owner, write permissions."""
     if not kind(info.st_mode):
         return 'not a regular folder or file (a link?)'
@@ -143,7 +143,7 @@ def load(kind: str, key: str) -> Any:
     except OSError:  # absent, or a symbolic link (ELOOP)
         return None
     with os.fdopen(fd, 'rb') as file:
-        problem = _unsafe(os.fstat(fd), stat.S_ISREG)
+        problem = unsafe(os.fstat(fd), stat.S_ISREG)
         if problem:
             _warn_once(f'model cache {path}: {problem}; not used')
             return None
@@ -196,11 +196,11 @@ def store(kind: str, key: str, data: Any) -> bool:
 
 
 def _prune(folder: Path) -> None:
-    """Remove the oldest entries beyond :data:`MAX_ENTRIES` (and leftover temporary files)."""
+    """Remove the oldest entries (and compiled kernels) beyond :data:`MAX_ENTRIES`."""
     try:
         with os.scandir(folder) as listing:
             entries = [(e.stat(follow_symlinks=False).st_mtime, e.path) for e in listing
-                       if e.name.endswith('.json') and e.is_file(follow_symlinks=False)]
+                       if e.name.endswith(('.json', '.so')) and e.is_file(follow_symlinks=False)]
     except OSError:
         return
     if len(entries) <= MAX_ENTRIES:
@@ -283,4 +283,4 @@ def _resolve(ref: str) -> Any:
 
 
 __all__ = ['ENV', 'UncacheableError', 'cache_dir', 'code_version', 'function_record', 'load',
-           'restore_function', 'store']
+           'restore_function', 'store', 'unsafe']

@@ -22,12 +22,13 @@ import numpy as np
 from .extraction import (
     Extraction,
     PathDiverged,
+    drive,
     extract,
-    integrate_path,
     midpoint_controls,
     slip_path_end,
 )
 from .flow import Discretization
+from .model import FlowModel
 from .settings import SolverSettings
 
 STALL = 0.25
@@ -120,8 +121,7 @@ class _Tightening:
         """Whether the integrated path's RK4 is converged: its end moves by less than a quarter
         of the tolerance with twice the substeps. If not, the substeps double (the next
         extraction uses them) and False."""
-        finer = integrate_path(disc.model.dynamics, ex.states[0], ex.time, ex.controls,
-                               2 * self.substeps)
+        finer = drive(disc.model, ex.states[0], ex.time, ex.controls, 2 * self.substeps)
         moved = float(np.max(np.abs(finer[-1] - ex.states[-1]), initial=0.0))
         if moved <= 0.25 * self.settings.tolerance:
             return True
@@ -152,7 +152,7 @@ class _Tightening:
                                  why_stopped=f'the penalty limit ({self.max_penalty:g})')
             self.last_defect = defect
             return kind, new, X
-        corrected = correct_controls(disc.model.dynamics, ex, self.goal, self.held,
+        corrected = correct_controls(disc.model, ex, self.goal, self.held,
                                      settings.tolerance, self.substeps, self.bounds)
         if corrected is not None:
             err = endpoint_error(corrected, self.goal, self.held)
@@ -253,7 +253,7 @@ SHOOTING_HALVINGS = 6
 SHOOTING_STEP = 1e-6
 
 
-def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarray,
+def correct_controls(model: FlowModel, ex: Extraction, goal: np.ndarray, held: np.ndarray,
                      tolerance: float, substeps: int, bounds: np.ndarray | None = None
                      ) -> Extraction | None:
     """The returned controls nudged so that the integrated path meets the goal: Newton on the
@@ -272,7 +272,7 @@ def correct_controls(dynamics, ex: Extraction, goal: np.ndarray, held: np.ndarra
     def run(trial: np.ndarray) -> np.ndarray:
         if bounds is not None:
             trial = np.clip(trial, bounds[:, 0], bounds[:, 1])
-        return integrate_path(dynamics, ex.states[0], time, trial, substeps)
+        return drive(model, ex.states[0], time, trial, substeps)
 
     def miss_of(states: np.ndarray) -> float:
         return float(np.max(np.abs(states[-1] - goal)[held], initial=0.0))
