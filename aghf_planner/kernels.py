@@ -394,24 +394,28 @@ def load(source: str | None, n: int, states: int, controls: int) -> Kernel | Non
         return _LOADED[source]
 
 
-def _compiler() -> list[str] | None:
-    command = shlex.split(os.environ.get('CC', '').strip() or 'cc')
+def compiler() -> list[str] | None:
+    """The C compiler's command: ``$CC`` (split as a shell would), else ``cc``; None if absent."""
+    try:
+        command = shlex.split(os.environ.get('CC', '').strip() or 'cc')
+    except ValueError:  # an unbalanced quote
+        return None
     path = shutil.which(command[0]) if command else None
     return None if path is None else [path, *command[1:]]
 
 
 def _load(source: str, sizes: tuple[int, int, int]) -> Kernel | None:
     folder = model_cache.cache_dir()
-    compiler = _compiler()
-    if folder is None or compiler is None:
+    command = compiler()
+    if folder is None or command is None:
         log.info('kernels: %s; the numpy path runs',
                  'no model cache folder' if folder is None else 'no C compiler (CC, cc)')
         return None
-    tag = hashlib.sha256('\n'.join([source, platform.machine(), *compiler, *FLAGS]).encode()
+    tag = hashlib.sha256('\n'.join([source, platform.machine(), *command, *FLAGS]).encode()
                          ).hexdigest()
     path = folder / f'kernel-{tag[:40]}.so'
     kernel = _open(path, tag, sizes)
-    if kernel is None and _compile(source, compiler, folder, path, tag):
+    if kernel is None and _compile(source, command, folder, path, tag):
         kernel = _open(path, tag, sizes)
     return kernel
 
@@ -480,4 +484,4 @@ def _compile(source: str, compiler: list[str], folder, path, tag: str) -> bool:
             pass
 
 
-__all__ = ['ENV', 'Kernel', 'enabled', 'kernel_source', 'load']
+__all__ = ['ENV', 'Kernel', 'compiler', 'enabled', 'kernel_source', 'load']

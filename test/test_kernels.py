@@ -18,6 +18,8 @@ from aghf_planner.extraction import PathDiverged, drive, integrate_path
 from aghf_planner.model import flow_model
 from aghf_planner.systems import complement_columns, get_system
 
+needs_cc = pytest.mark.skipif(kernels.compiler() is None, reason='no C compiler (cc) here')
+
 
 @pytest.fixture
 def fresh_kernels(monkeypatch):
@@ -41,6 +43,7 @@ def without_kernel(disc):
     return numpy_disc
 
 
+@needs_cc
 @pytest.mark.parametrize('name,ftt', CASES)
 def test_the_kernel_gives_the_numpy_action_gradient_and_hessian(name, ftt):
     disc, X = discretization(name, ftt, N=9)
@@ -59,6 +62,7 @@ def test_the_kernel_gives_the_numpy_action_gradient_and_hessian(name, ftt):
                                rtol=1e-13, atol=0)
 
 
+@needs_cc
 @pytest.mark.parametrize('name,ftt', CASES)
 @pytest.mark.parametrize('substeps', [1, 3])
 def test_the_kernel_path_is_the_python_rk4(name, ftt, substeps):
@@ -79,6 +83,7 @@ LOG_SYSTEM = {'name': 'leaves_the_domain', 'states': ['x', 'y'], 'controls': ['u
               'drift': ['log(x) + exp(x)', 0], 'inputs': [[1], [0]]}
 
 
+@needs_cc
 @pytest.mark.parametrize('control', [-40.0, 1e3])
 def test_a_path_that_leaves_the_domain_is_diverged_at_the_same_time(control):
     system = get_system(LOG_SYSTEM)
@@ -92,6 +97,7 @@ def test_a_path_that_leaves_the_domain_is_diverged_at_the_same_time(control):
     assert compiled.value.time == python.value.time
 
 
+@needs_cc
 def test_a_plan_is_the_same_without_kernels(monkeypatch, fresh_kernels):
     problem = ap.load_problem('parallel_parking')
     compiled = ap.plan(problem)
@@ -125,6 +131,7 @@ def _writable_by_others(path):
     path.chmod(0o666)
 
 
+@needs_cc
 @pytest.mark.parametrize('damage', [_garbage, _truncated, _writable_by_others])
 def test_a_damaged_or_unsafe_kernel_file_is_built_again(own_cache, damage):
     # Built by another process: a shared object damaged in place under a process that has it
@@ -141,7 +148,7 @@ def test_a_damaged_or_unsafe_kernel_file_is_built_again(own_cache, damage):
         without_kernel(disc).action(X), rel=1e-13)
 
 
-@pytest.mark.parametrize('setting', [{'CC': '/nonexistent/cc'}, {'CC': 'false'},
+@pytest.mark.parametrize('setting', [{'CC': '/nonexistent/cc'}, {'CC': 'false'}, {'CC': '"cc'},
                                      {model_cache.ENV: 'off'}, {kernels.ENV: 'off'}])
 def test_without_a_compiler_or_a_cache_the_numpy_path_plans(own_cache, monkeypatch, setting):
     for key, value in setting.items():
@@ -153,6 +160,7 @@ def test_without_a_compiler_or_a_cache_the_numpy_path_plans(own_cache, monkeypat
     assert not kernel_files(own_cache)
 
 
+@needs_cc
 def test_a_kernel_is_built_once_per_machine(own_cache):
     assert parking_model().kernel is not None
     (path,) = kernel_files(own_cache)
