@@ -20,7 +20,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgbtrf, dgbtrs, dpbtrf, dpbtrs
 
 from .model import FlowModel
 from .obstacles import LagrangianTerm
@@ -30,6 +29,15 @@ from .status import PlanStatus
 SnapshotCallback = Callable[[float, float, np.ndarray], None]
 CancelCheck = Callable[[], bool]
 
+
+
+@functools.cache
+def _lapack():
+    """scipy's LAPACK wrappers, imported on first use: with a compiled kernel a plan by the
+    coarse-to-fine path never needs them (scipy.linalg takes 0.1-0.2 s to import)."""
+    from scipy.linalg import lapack
+
+    return lapack
 
 
 def integrator(name: str):
@@ -258,8 +266,6 @@ class Discretization:
 
         Rows and columns of held entries become identity rows, so the solution keeps them.
         """
-        if self.kernel is not None:
-            return self.kernel.banded(blocks, self._free_float, shift, self.bandwidth)
         flat_even, flat_odd, keep_even, keep_odd = self._banded_index
         ab = np.zeros((3 * self.bandwidth + 1, self.N * self.n))
         out = ab.ravel()
@@ -267,6 +273,14 @@ class Discretization:
         out[flat_odd] += blocks[1::2].ravel() * keep_odd
         ab[2 * self.bandwidth] += shift * self._free_float + self._fixed_float
         return ab
+
+    def solve(self, blocks: np.ndarray, shift: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """``x`` with ``(H + diag(shift)) x = g`` on the free entries, ``g`` on the held ones:
+        the kernel's banded solve, else LAPACK's (:class:`BandedLU`) on :meth:`banded`."""
+        if self.kernel is not None:
+            return self.kernel.solve(blocks, self._free_float, shift, g)
+        lu = BandedLU(self.bandwidth)
+        return lu.solve(lu.factor_symmetric(self.banded(blocks, shift)), g)
 
     @property
     def bandwidth(self) -> int:
@@ -300,7 +314,7 @@ class BandedLU:
     def factor_banded(self, ab: np.ndarray):
         """Factor a matrix given in gbtrf storage (2k extra rows on top)."""
         self.factorisations += 1
-        lu, piv, info = dgbtrf(ab, self.k, self.k, overwrite_ab=True)
+        lu, piv, info = _lapack().dgbtrf(ab, self.k, self.k, overwrite_ab=True)
         if info < 0:
             raise ValueError(f'gbtrf: illegal argument {-info}')
         return lu, piv
@@ -316,7 +330,7 @@ class BandedLU:
     def factor_symmetric(self, ab: np.ndarray):
         """Factor a symmetric matrix in gbtrf storage: Cholesky (pbtrf, on the lower band, a
         quarter of LU's work) when it is positive definite, else LU."""
-        chol, info = dpbtrf(ab[2 * self.k:], lower=1)
+        chol, info = _lapack().dpbtrf(ab[2 * self.k:], lower=1)
         if info == 0:
             self.factorisations += 1
             return chol, None
@@ -327,8 +341,8 @@ class BandedLU:
         :meth:`factor_symmetric`."""
         lu, piv = factors
         if piv is None:
-            return dpbtrs(lu, b, lower=1)[0]
-        x, info = dgbtrs(lu, self.k, self.k, b, piv)
+            return _lapack().dpbtrs(lu, b, lower=1)[0]
+        x, info = _lapack().dgbtrs(lu, self.k, self.k, b, piv)
         return x
 
 
@@ -561,7 +575,6 @@ def newton_polish(
     """
     free = disc.free
     mass = np.repeat(disc.mass, disc.n)
-    lu = BandedLU(disc.bandwidth)
     A = disc.action(X)
     mu = 1.0 / max(s_reached, 1e-6)
     tol = (options.polish_tol if tol is None else tol) * max(1.0, float(np.max(np.abs(X))))
@@ -573,7 +586,7 @@ def newton_polish(
             g, blocks = disc.gradient(X, with_hessian=True)
             g = g.ravel() * free
         shift = mu * mass
-        step = -lu.solve(lu.factor_symmetric(disc.banded(blocks, shift)), g)
+        step = -disc.solve(blocks, shift, g)
         X_new, A_new, rho = _try_step(disc, X, A, g, step, shift)
         if rho is None:  # a step that is not finite: a shorter one
             mu, fresh = max(10 * mu, 1e-2), False

@@ -43,6 +43,7 @@ FLAGS = ('-O2', '-fPIC', '-shared')
 _TEMPLATE = """\
 /* aghf_planner kernel: generated from a model's closed form; n = {n} */
 #include <math.h>
+#include <stdlib.h>
 #include <string.h>
 #define NX {n}
 #define NZ (2 * NX)
@@ -197,28 +198,112 @@ void aghf_path(int slip, long N, const double *t, const double *U, long s, doubl
         rk4_path(dynamics, NU, N, t, U, s, out);
 }}
 
-/* H + diag(shift) on the free entries in LAPACK's gbtrf storage (bandwidth 2 NX - 1 each
-   side, 2 bw extra rows on top); held rows and columns become identity rows. */
-void aghf_banded(long N, const double *blocks, const double *free_, const double *shift,
-                 double *ab)
+/* Solve (H + diag(shift)) x = g on the free entries (a held entry's row and column are the
+   identity's), H summed from the intervals' blocks: Cholesky when the matrix is positive
+   definite, else Gaussian elimination with partial pivoting (both on the band, bandwidth
+   bw = 2 NX - 1). Returns 1 (Cholesky), 2 (elimination) or 0 (out of memory). */
+int aghf_solve(long N, const double *blocks, const double *free_, const double *shift,
+               const double *g, double *x)
 {{
-    const long size = N * NX, bw = 2 * NX - 1;
-    memset(ab, 0, sizeof(double) * (3 * bw + 1) * size);
-    for (long k = 0; k + 1 < N; ++k) {{
-        const double *B = blocks + k * 4 * NX * NX;
+    const long size = N * NX, k = 2 * NX - 1, w = 3 * k + 1;
+    /* row i of A holds the columns i - k ... i + 2k (the last k for the elimination's fill) */
+    double *A = calloc((size_t)(size * w), sizeof(double));
+    double *L = malloc(sizeof(double) * (size_t)(size * (k + 1)));
+    if (!A || !L) {{
+        free(A);
+        free(L);
+        return 0;
+    }}
+    for (long b = 0; b + 1 < N; ++b) {{
+        const double *B = blocks + b * 4 * NX * NX;
         for (int r = 0; r < NZ; ++r) {{
-            long row = k * NX + r;
+            long row = b * NX + r;
             if (free_[row] == 0.0)
                 continue;
             for (int q = 0; q < NZ; ++q) {{
-                long col = k * NX + q;
+                long col = b * NX + q;
                 if (free_[col] != 0.0)
-                    ab[(2 * bw + row - col) * size + col] += B[r * NZ + q];
+                    A[row * w + col - row + k] += B[r * NZ + q];
             }}
         }}
     }}
-    for (long j = 0; j < size; ++j)
-        ab[2 * bw * size + j] += free_[j] != 0.0 ? shift[j] : 1.0;
+    for (long i = 0; i < size; ++i) {{
+        A[i * w + k] += free_[i] != 0.0 ? shift[i] : 1.0;
+        x[i] = g[i];
+    }}
+    /* Cholesky, L (lower) row by row: L[i][i - c] for c = i - k ... i */
+    int definite = 1;
+    for (long i = 0; i < size && definite; ++i) {{
+        long c0 = i - k > 0 ? i - k : 0;
+        for (long c = c0; c <= i; ++c) {{
+            double sum = A[i * w + c - i + k];
+            for (long p = c0; p < c; ++p)
+                sum -= L[i * (k + 1) + i - p] * L[c * (k + 1) + c - p];
+            if (c < i) {{
+                L[i * (k + 1) + i - c] = sum / L[c * (k + 1)];
+            }} else if (sum > 0.0) {{
+                L[i * (k + 1)] = sqrt(sum);
+            }} else {{
+                definite = 0;  /* also for a NaN */
+                break;
+            }}
+        }}
+    }}
+    if (definite) {{
+        for (long i = 0; i < size; ++i) {{
+            double sum = x[i];
+            for (long p = i - k > 0 ? i - k : 0; p < i; ++p)
+                sum -= L[i * (k + 1) + i - p] * x[p];
+            x[i] = sum / L[i * (k + 1)];
+        }}
+        for (long i = size - 1; i >= 0; --i) {{
+            double sum = x[i];
+            for (long q = i + 1; q <= i + k && q < size; ++q)
+                sum -= L[q * (k + 1) + q - i] * x[q];
+            x[i] = sum / L[i * (k + 1)];
+        }}
+        free(A);
+        free(L);
+        return 1;
+    }}
+    for (long j = 0; j < size; ++j) {{
+        long last = j + k < size - 1 ? j + k : size - 1;
+        long end = j + 2 * k < size - 1 ? j + 2 * k : size - 1;
+        long pivot = j;
+        double best = fabs(A[j * w + k]);
+        for (long r = j + 1; r <= last; ++r)
+            if (fabs(A[r * w + j - r + k]) > best) {{
+                best = fabs(A[r * w + j - r + k]);
+                pivot = r;
+            }}
+        if (pivot != j) {{
+            for (long c = j; c <= end; ++c) {{
+                double t = A[j * w + c - j + k];
+                A[j * w + c - j + k] = A[pivot * w + c - pivot + k];
+                A[pivot * w + c - pivot + k] = t;
+            }}
+            double t = x[j];
+            x[j] = x[pivot];
+            x[pivot] = t;
+        }}
+        for (long r = j + 1; r <= last; ++r) {{
+            double l = A[r * w + j - r + k] / A[j * w + k];
+            if (l == 0.0)
+                continue;
+            for (long c = j + 1; c <= end; ++c)
+                A[r * w + c - r + k] -= l * A[j * w + c - j + k];
+            x[r] -= l * x[j];
+        }}
+    }}
+    for (long j = size - 1; j >= 0; --j) {{
+        double sum = x[j];
+        for (long c = j + 1; c <= j + 2 * k && c < size; ++c)
+            sum -= A[j * w + c - j + k] * x[c];
+        x[j] = sum / A[j * w + k];
+    }}
+    free(A);
+    free(L);
+    return 2;
 }}
 """
 
@@ -293,7 +378,8 @@ _C_TEXT = re.compile(r'[\w\s.+\-*/(),\[\]<>=!?:&|]*')
 
 
 class Kernel:
-    """A loaded kernel: the action, gradient, Hessian blocks and banded matrix of a curve."""
+    """A loaded kernel: a curve's action, gradient and Hessian blocks, the damped Newton
+    system's solve, and RK4 paths."""
 
     def __init__(self, library: ctypes.CDLL, n: int, states: int, controls: int):
         self.n, self._widths = n, {False: controls, True: states}  # the path's inputs
@@ -305,9 +391,9 @@ class Kernel:
         self._gradient = library.aghf_gradient
         self._gradient.argtypes = [long_, p, p, p, p, p, p]
         self._gradient.restype = None
-        self._banded = library.aghf_banded
-        self._banded.argtypes = [long_, p, p, p, p]
-        self._banded.restype = None
+        self._solve = library.aghf_solve
+        self._solve.argtypes = [long_, p, p, p, p, p]
+        self._solve.restype = ctypes.c_int
         self._path = library.aghf_path
         self._path.argtypes = [ctypes.c_int, long_, p, p, long_, p]
         self._path.restype = None
@@ -329,18 +415,20 @@ class Kernel:
                        g.ctypes.data, None if blocks is None else blocks.ctypes.data)
         return g, blocks
 
-    def banded(self, blocks: np.ndarray, free: np.ndarray, shift: np.ndarray,
-               bandwidth: int) -> np.ndarray:
-        """``H + diag(shift)`` on the free entries in gbtrf storage (held ones: identity)."""
-        blocks, free, shift = _c(blocks), _c(free), _c(shift)
+    def solve(self, blocks: np.ndarray, free: np.ndarray, shift: np.ndarray,
+              g: np.ndarray) -> np.ndarray:
+        """``x`` with ``(H + diag(shift)) x = g`` on the free entries (``x = g`` on held ones),
+        ``H`` from the Hessian ``blocks``: Cholesky, else elimination with pivoting."""
+        blocks, free, shift, g = _c(blocks), _c(free), _c(shift), _c(g)
         size = free.size
         if (size % self.n or blocks.shape != (size // self.n - 1, 2 * self.n, 2 * self.n)
-                or shift.shape != (size,) or bandwidth != 2 * self.n - 1):
-            raise ValueError('kernel: the blocks, free entries and shift do not fit')
-        ab = np.empty((3 * bandwidth + 1, size))
-        self._banded(size // self.n, blocks.ctypes.data, free.ctypes.data, shift.ctypes.data,
-                     ab.ctypes.data)
-        return ab
+                or shift.shape != (size,) or g.shape != (size,)):
+            raise ValueError('kernel: the blocks, free entries, shift and right side do not fit')
+        x = np.empty(size)
+        if not self._solve(size // self.n, blocks.ctypes.data, free.ctypes.data,
+                           shift.ctypes.data, g.ctypes.data, x.ctypes.data):
+            raise MemoryError('kernel: no memory for the banded solve')
+        return x
 
     def path(self, slip: bool, x0: np.ndarray, time: np.ndarray, inputs: np.ndarray,
              substeps: int) -> np.ndarray:

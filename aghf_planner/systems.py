@@ -382,23 +382,29 @@ def complement_columns(system: System, points: np.ndarray) -> tuple[int, ...]:
         return ()
     if compiled_inputs(system).constant:  # the same F everywhere: one choice per system
         return _constant_complement_columns(system)
-    return _complement_along(system, points, constant=False)
+    return _complement_along(system, _inputs_function(system), points, constant=False)
 
 
 @functools.lru_cache(maxsize=64)
 def _constant_complement_columns(system: System) -> tuple[int, ...]:
-    """:func:`complement_columns` of a system whose F is constant (0.2 ms a plan saved)."""
-    return _complement_along(system, np.zeros((1, system.n)), constant=True)
+    """:func:`complement_columns` of a system whose F is constant (0.2 ms a plan saved): kept
+    with its compiled inputs (the disk cache), so a known system needs no QR (scipy.linalg)."""
+    inputs, count = compiled_inputs(system), system.n - system.m
+    if (inputs.columns is not None and len(set(inputs.columns)) == count
+            and all(0 <= c < system.n for c in inputs.columns)):
+        return tuple(sorted(inputs.columns))
+    return _complement_along(system, inputs.function, np.zeros((1, system.n)), constant=True)
 
 
-def _complement_along(system: System, points: np.ndarray, constant: bool) -> tuple[int, ...]:
-    """:func:`complement_columns` from F at ``points`` (one point for a constant F)."""
+def _complement_along(system: System, inputs: Callable[..., Any], points: np.ndarray,
+                      constant: bool) -> tuple[int, ...]:
+    """:func:`complement_columns` from F (``inputs``) at ``points`` (one for a constant F)."""
     from scipy.linalg import qr
 
     n, m = system.n, system.m
     points = np.atleast_2d(np.asarray(points, dtype=float))
     with np.errstate(all='ignore'):
-        F = np.stack([np.array(_inputs_function(system)(*x), dtype=float) for x in points])
+        F = np.stack([np.array(inputs(*x), dtype=float) for x in points])
     finite = np.all(np.isfinite(F), axis=(1, 2))
     if not finite[0] or np.linalg.matrix_rank(F[0]) < m:
         raise SystemDefinitionError(
@@ -424,11 +430,13 @@ def _complement_along(system: System, points: np.ndarray, constant: bool) -> tup
 
 @dataclass(frozen=True)
 class CompiledInputs:
-    """F(x) compiled to numpy (for the numeric choice of the complement), and whether F is
-    constant: what a plan needs of a system before its model, known without sympy when cached."""
+    """F(x) compiled to numpy (for the numeric choice of the complement), whether F is
+    constant and then the complement's columns: what a plan needs of a system before its
+    model, known without sympy (or scipy) when cached."""
 
     function: Callable[..., Any]
     constant: bool
+    columns: tuple[int, ...] | None = None
 
 
 @functools.lru_cache(maxsize=64)
@@ -447,10 +455,17 @@ def compiled_inputs(system: System) -> CompiledInputs:
     from . import codegen
 
     fn = codegen.lambdify(list(system.symbols), F)
-    compiled = CompiledInputs(fn, not F.free_symbols)
+    columns = None
+    if not F.free_symbols and not system.has_complement:
+        try:
+            columns = _complement_along(system, fn, np.zeros((1, system.n)), constant=True)
+        except SystemDefinitionError:
+            pass  # raised again where the plan asks for the columns
+    compiled = CompiledInputs(fn, not F.free_symbols, columns)
     try:
         model_cache.store('system', system.source, {
-            'inputs': model_cache.function_record(fn), 'constant': compiled.constant})
+            'inputs': model_cache.function_record(fn), 'constant': compiled.constant,
+            'columns': None if columns is None else list(columns)})
     except model_cache.UncacheableError:
         pass
     return compiled
@@ -466,8 +481,13 @@ def _cached_inputs(source: str) -> CompiledInputs | None:
     data = model_cache.load('system', source)
     if not isinstance(data, dict) or not isinstance(data.get('constant'), bool):
         return None
+    columns = data.get('columns')
+    if columns is not None and not (isinstance(columns, list) and all(
+            isinstance(c, int) and not isinstance(c, bool) for c in columns)):
+        return None
     try:
-        return CompiledInputs(model_cache.restore_function(data.get('inputs')), data['constant'])
+        return CompiledInputs(model_cache.restore_function(data.get('inputs')), data['constant'],
+                              None if columns is None else tuple(columns))
     except ValueError:
         return None
 

@@ -1,4 +1,4 @@
-"""The compiled kernels: the same action, derivatives, banded matrix and paths as the numpy path,
+"""The compiled kernels: the same action, derivatives, Newton solve and paths as the numpy path,
 the same plans, and a kernel file that is damaged, writable by others or cannot be built never
 breaks a plan (the numpy path runs, or the kernel is built again)."""
 
@@ -57,9 +57,25 @@ def test_the_kernel_gives_the_numpy_action_gradient_and_hessian(name, ftt):
     (g, blocks), (g_ref, blocks_ref) = (d.gradient(X, with_hessian=True) for d in (disc, ref))
     np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(blocks, blocks_ref, rtol=1e-12, atol=1e-10)
-    shift = rng.uniform(0.5, 2.0, X.size)
-    np.testing.assert_allclose(disc.banded(blocks, shift), ref.banded(blocks, shift),
-                               rtol=1e-13, atol=0)
+
+
+@needs_cc
+@pytest.mark.parametrize('name,ftt', CASES)
+@pytest.mark.parametrize('shift_scale', [1e4, 1.0, -1e4])  # definite, mild, indefinite
+def test_the_kernel_solves_the_damped_newton_system_as_lapack(name, ftt, shift_scale):
+    disc, X = discretization(name, ftt, N=9)
+    rng = np.random.default_rng(3)
+    _, blocks = disc.gradient(X, with_hessian=True)
+    shift = shift_scale * rng.uniform(0.5, 2.0, X.size)
+    g = rng.standard_normal(X.size) * disc.free
+    x = disc.solve(blocks, shift, g)
+    np.testing.assert_allclose(x, without_kernel(disc).solve(blocks, shift, g), rtol=1e-9,
+                               atol=1e-12 * np.max(np.abs(x)))
+    # and it solves the system: H on the free entries, identity on the held ones
+    H = disc.sparse(blocks).toarray()
+    keep = np.outer(disc.free, disc.free)
+    A = H * keep + np.diag(np.where(disc.free, shift, 1.0))
+    np.testing.assert_allclose(A @ x, g, atol=1e-9 * np.max(np.abs(A)) * np.max(np.abs(x)))
 
 
 @needs_cc
@@ -158,6 +174,15 @@ def test_without_a_compiler_or_a_cache_the_numpy_path_plans(own_cache, monkeypat
     result = ap.plan(problem)
     assert result.success and result.terminal_time == pytest.approx(1.4072, abs=1e-3)
     assert not kernel_files(own_cache)
+
+
+@needs_cc
+def test_a_known_system_plans_without_sympy_or_scipy_linalg(own_cache):
+    first = plan_in_new_process('parallel_parking', own_cache)
+    second = plan_in_new_process('parallel_parking', own_cache)
+    assert first['success'] and second['success'] and second['source'] == 'disk'
+    assert not second['sympy'] and not second['scipy_linalg']  # the kernel solves Newton's
+    assert second['T'] == pytest.approx(first['T'], rel=1e-12)
 
 
 @needs_cc

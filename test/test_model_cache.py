@@ -40,7 +40,9 @@ PLAN_SCRIPT = textwrap.dedent("""
     import json, sys
     import aghf_planner as ap
     r = ap.plan(json.loads(sys.argv[1]))
-    print(json.dumps({'sympy': 'sympy' in sys.modules, 'source': r.stats.get('model_source'),
+    print(json.dumps({'sympy': 'sympy' in sys.modules,
+                      'scipy_linalg': 'scipy.linalg' in sys.modules,
+                      'source': r.stats.get('model_source'),
                       'T': r.terminal_time, 'E': r.energy, 'success': r.success,
                       'message': r.message}))
 """)
