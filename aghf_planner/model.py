@@ -286,7 +286,8 @@ def flow_model(system: System, free_terminal_time: bool, columns: tuple[int, ...
 
 
 def warm_up() -> int:
-    """Derive (or load) the model and kernel of every built-in system, fixed and free time.
+    """Derive (or load) the model and kernel of every built-in system, fixed and free time
+    (without a kernel, import scipy's LAPACK, which the numpy path needs).
 
     For a long-lived process (the node's solver process): its first plan of a built-in system
     then finds the model in memory. Returns how many models are ready.
@@ -299,7 +300,8 @@ def warm_up() -> int:
         columns = complement_columns(system, np.zeros(system.n))
         for free_terminal_time in (False, True):
             model = _serve(flow_model(system, free_terminal_time, columns))
-            model.kernel  # noqa: B018 - compiled (or loaded) now, not on a first request
+            if model.kernel is None:  # the numpy path's LAPACK, imported now as well
+                import scipy.linalg  # noqa: F401
             ready += 1
     return ready
 
