@@ -461,8 +461,9 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol], pat
         ArrayFunction(first, (len(first),), z),
         # w, dw/dz and d2w/dz2 in one function: one call, their common subexpressions once
         ArrayFunction(first + second, (len(first) + 4 * dim**3,), z),
-    ), 'kernel_source': kernels.kernel_source(
+    ), 'kernel_source': None if model_cache.cache_dir() is None else kernels.kernel_source(
         *([codegen.almost_everywhere(e) for e in part] for part in (w, jac)), second, z, *paths)}
+    # (with the cache off there is no folder to compile a kernel into: no source either)
 
 
 def _gradient(expr: sympy.Expr, x: list[sympy.Symbol]) -> list[sympy.Expr]:
