@@ -1,14 +1,16 @@
-"""Compiled kernels of a model: the discrete action, its gradient and Hessian blocks, in C.
+"""Compiled kernels of a model, in C: the discrete action, its gradient and Hessian blocks, the
+damped Newton system's banded solve, and RK4 along a path.
 
 On the small arrays of a plan (13 to a few hundred intervals) numpy's cost is per call, not per
-number: one Newton iteration made about 65 calls. A kernel does the same arithmetic per
-interval in one call. Its source is generated at derivation from the closed-form ``w``,
-``dw/dz`` and ``d2w/dz2`` (sympy's C printer, strict; every symbol printed as ``z[i]`` or a
-generated temporary, so no name of a user's system is in it), cached with the model, compiled
-once per machine by the C compiler (``$CC``, else ``cc``) into the model cache's folder and
-loaded from there only (it is code: see :mod:`aghf_planner.model_cache`). Without a compiler,
-with the cache off or with ``AGHF_KERNELS=off`` the numpy path runs; the two agree to rounding
-(``test/test_kernels.py``).
+number: one Newton iteration made about 65 calls. A kernel does the same arithmetic in one call
+over the grid. Its source is generated at derivation from the closed-form ``w``, ``dw/dz`` and
+``d2w/dz2`` and the system's dynamics (sympy's C printer, strict; every symbol printed as
+``z[i]``, ``x[i]``, ``u[i]`` or a generated temporary, and the printed text checked to hold
+nothing but those and C's math functions, so no text of a user's system is in it), cached with
+the model, compiled once per machine by the C compiler (``$CC``, else ``cc``) into the model
+cache's folder and loaded from there only, when its bytes hash to what the compiler wrote (it
+is code: see :mod:`aghf_planner.model_cache`). Without a compiler, with the cache off or with
+``AGHF_KERNELS=off`` the numpy path runs; the two agree to rounding (``test/test_kernels.py``).
 """
 
 from __future__ import annotations
