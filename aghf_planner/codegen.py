@@ -100,3 +100,19 @@ def almost_everywhere(expr: sympy.Expr) -> sympy.Expr:
         return expr
     return expr.replace(sympy.DiracDelta, lambda *args: sympy.S.Zero).replace(
         sympy.Heaviside, _midpoint_step)
+
+
+def not_differentiated(expr: sympy.Expr) -> sympy.Expr | None:
+    """What sympy could not differentiate in a derived ``expr`` (the argument of a ``re``,
+    ``im`` or unevaluated ``Derivative``: abs of an expression sympy cannot tell is real, such
+    as ``abs(sqrt(x))``), or None when ``expr`` is closed."""
+    if not isinstance(expr, sympy.Basic) or not expr.has(sympy.re, sympy.im, sympy.Derivative):
+        return None
+    for node in sympy.preorder_traversal(expr):
+        if isinstance(node, (sympy.re, sympy.im)):
+            return node.args[0]
+        if isinstance(node, sympy.Derivative):
+            inner = node.expr
+            return inner.args[0] if isinstance(inner, (sympy.sign, sympy.Abs)) else inner
+    return None
+

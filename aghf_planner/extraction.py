@@ -126,16 +126,21 @@ def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndar
     ``dynamics`` is scalar (math-module) code, called on lists; the whole path is one call of
     straight-line code for the system's sizes (:func:`_rk4_path`): for one path of a few
     states that is several times faster than numpy's small arrays. A value outside its domain
-    (log of a negative, 1/0), an overflow or a non-finite state raise :class:`PathDiverged`
-    naming the time, instead of a math error.
+    (log of a negative, 1/0, a negative base to a fractional power), an overflow or a
+    non-finite state raise :class:`PathDiverged` naming the time, instead of a math error.
     """
     t = time.tolist()
     out = [[float(v) for v in x0]]
     try:
         _rk4_path(len(out[0]), controls.shape[1])(dynamics, t, controls.tolist(), substeps, out)
-    except (ArithmeticError, ValueError):
+    except (ArithmeticError, ValueError, TypeError):  # TypeError: math of a complex number
         out.append([np.nan] * len(out[0]))  # the node of the step that failed
-    return _finite(np.array(out, dtype=float), time)
+    try:
+        states = np.array(out, dtype=float)
+    except TypeError:  # a negative base to a fractional power is complex in Python, no error:
+        real = next(k for k, row in enumerate(out) if any(isinstance(v, complex) for v in row))
+        states = np.array(out[:real] + [[np.nan] * len(out[0])], dtype=float)  # left there
+    return _finite(states, time)
 
 
 def _finite(states: np.ndarray, time: np.ndarray) -> np.ndarray:

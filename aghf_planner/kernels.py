@@ -39,8 +39,8 @@ COMPILE_TIMEOUT = 120.0
 """Seconds the C compiler may take for one kernel before the numpy path is used instead."""
 MAX_SOURCE_BYTES = 4 << 20
 """A kernel whose source would be larger than this is not generated (the numpy path runs)."""
-FLAGS = ('-O2', '-fPIC', '-shared')
-"""The compiler's options: IEEE arithmetic as numpy's (no -ffast-math)."""
+FLAGS = ('-O2', '-ffp-contract=off', '-fPIC', '-shared')
+"""The compiler's options: IEEE arithmetic as numpy's (no -ffast-math, no fused multiply-adds)."""
 
 _TEMPLATE = """\
 /* aghf_planner kernel: generated from a model's closed form; n = {n} */
@@ -51,6 +51,13 @@ _TEMPLATE = """\
 #define NZ (2 * NX)
 #define NS {ns}
 #define NU {nu}
+
+const int aghf_sizes[3] = {{NX, NS, NU}};  /* checked against the model's when loaded */
+
+/* min, max and sign that keep a NaN, as numpy's do (fmin, fmax and the comparisons drop it) */
+static double aghf_min(double a, double b) {{ return a != a || b != b ? NAN : a < b ? a : b; }}
+static double aghf_max(double a, double b) {{ return a != a || b != b ? NAN : a > b ? a : b; }}
+static double aghf_sign(double a) {{ return a != a ? NAN : (double)((a > 0) - (a < 0)); }}
 
 static void point_w(const double *z, double *w)
 {{
@@ -66,7 +73,7 @@ static void point_wjs(const double *z, double *w, double *J, double *S)
 double aghf_action(long N, const double *X, const double *dt, const double *d,
                    const double *shift)
 {{
-    double z[NZ], w[NX], A = 0.0;
+    double z[NZ], w[NX] = {{0}}, A = 0.0;
     for (long k = 0; k + 1 < N; ++k) {{
         const double *a = X + k * NX, *b = a + NX, *s = shift + k * NX;
         double inv = 1.0 / dt[k], cost = 0.0;
@@ -85,13 +92,20 @@ double aghf_action(long N, const double *X, const double *dt, const double *d,
 }}
 
 /* The gradient (N, NX) and, when blocks is not NULL, each interval's (2 NX, 2 NX) Hessian
-   block of dt_k L in (x_k, x_k+1). */
-void aghf_gradient(long N, const double *X, const double *dt, const double *d,
-                   const double *shift, double *g, double *blocks)
+   block of dt_k L in (x_k, x_k+1). Returns 0 when out of memory (J, S and H are on the heap:
+   S alone is 32 NX^3 bytes), else 1. */
+int aghf_gradient(long N, const double *X, const double *dt, const double *d,
+                  const double *shift, double *g, double *blocks)
 {{
-    double z[NZ], w[NX], J[NX * NZ], S[NX * NZ * NZ], dw2[NX], gL[NZ], H[NZ * NZ], c[2 * NX];
-    memset(J, 0, sizeof J);
-    memset(S, 0, sizeof S);
+    double z[NZ], w[NX] = {{0}}, dw2[NX], gL[NZ], c[2 * NX];
+    double *J = calloc(NX * NZ, sizeof(double)), *S = calloc(NX * NZ * NZ, sizeof(double));
+    double *H = malloc(sizeof(double) * NZ * NZ);
+    if (!J || !S || !H) {{
+        free(J);
+        free(S);
+        free(H);
+        return 0;
+    }}
     memset(g, 0, sizeof(double) * N * NX);
     for (long k = 0; k + 1 < N; ++k) {{
         const double *a = X + k * NX, *b = a + NX, *s = shift + k * NX;
@@ -140,6 +154,10 @@ void aghf_gradient(long N, const double *X, const double *dt, const double *d,
             }}
         }}
     }}
+    free(J);
+    free(S);
+    free(H);
+    return 1;
 }}
 
 /* RK4 along a path of NS states from out[0..NS), s steps per interval, the M inputs linear in
@@ -343,8 +361,29 @@ def _assignments(entries: list, arguments: dict[str, list], dense: bool = False)
     from sympy.printing.c import C99CodePrinter
 
     class Printer(C99CodePrinter):
+        """C99's printer, but for numpy's values: integers as doubles (a 30-digit integer
+        literal would overflow), the cube root as the power it is (``cbrt`` of a negative is
+        real, numpy's power NaN), and min, max and sign keeping a NaN."""
+
         def _print_Symbol(self, expr):
             return names[expr]  # a KeyError: a symbol that is not an argument
+
+        def _print_Integer(self, expr):
+            return f'{int(expr)}.0'
+
+        def _print_Pow(self, expr):
+            if expr.exp == sympy.Rational(1, 3):
+                return f'pow({self._print(expr.base)}, 1.0/3.0)'
+            return super()._print_Pow(expr)
+
+        def _print_Min(self, expr):
+            return _nested('aghf_min', [self._print(a) for a in expr.args])
+
+        def _print_Max(self, expr):
+            return _nested('aghf_max', [self._print(a) for a in expr.args])
+
+        def _print_sign(self, expr):
+            return f'aghf_sign({self._print(expr.args[0])})'
 
     nonzero = [(array, i, e) for array, i, e in entries if dense or e != 0]
     temps = sympy.numbered_symbols('__aghf_kernel_t')
@@ -357,8 +396,9 @@ def _assignments(entries: list, arguments: dict[str, list], dense: bool = False)
 
     def code(expr) -> str:
         text = printer.doprint(expr)
-        stray = set(re.findall(r'(?<![\w.])[A-Za-z_]\w*', text)) - set(arguments) - _C_NAMES
-        if any(not re.fullmatch(r't\d+', name) for name in stray) or not _C_TEXT.fullmatch(text):
+        stray = set(re.findall(r'(?<![\w.])[A-Za-z_]\w*', text, re.ASCII)) - set(arguments)
+        if (any(not re.fullmatch(r't\d+', name) for name in stray - _C_NAMES)
+                or not _C_TEXT.fullmatch(text) or '//' in text or '/*' in text):
             raise ValueError(f'the C printer wrote {text[:80]!r}, not only arithmetic')
         return text
 
@@ -368,14 +408,20 @@ def _assignments(entries: list, arguments: dict[str, list], dense: bool = False)
     return '\n'.join(lines)
 
 
+def _nested(function: str, args: list[str]) -> str:
+    """``f(a, f(b, c))`` for a two-argument ``f`` of several arguments."""
+    return args[0] if len(args) == 1 else f'{function}({args[0]}, {_nested(function, args[1:])})'
+
+
 _C_NAMES = frozenset({
+    'aghf_min', 'aghf_max', 'aghf_sign',
     'sin', 'cos', 'tan', 'asin', 'acos', 'atan', 'atan2', 'sinh', 'cosh', 'tanh', 'asinh',
     'acosh', 'atanh', 'exp', 'log', 'log2', 'log10', 'log1p', 'expm1', 'sqrt', 'cbrt', 'pow',
     'fabs', 'fmin', 'fmax', 'floor', 'ceil', 'hypot', 'M_PI', 'M_E', 'HUGE_VAL', 'NAN',
     'INFINITY'})
 """The names printed expressions may use besides their arguments and temporaries: C's math
 functions and constants."""
-_C_TEXT = re.compile(r'[\w\s.+\-*/(),\[\]<>=!?:&|]*')
+_C_TEXT = re.compile(r'[\w\s.+\-*/(),\[\]<>=!?:&|]*', re.ASCII)
 """The characters of a printed expression: no quote, brace, semicolon, ``#`` or comment."""
 
 
@@ -386,13 +432,16 @@ class Kernel:
     def __init__(self, library: ctypes.CDLL, n: int, states: int, controls: int):
         self.n, self._widths = n, {False: controls, True: states}  # the path's inputs
         self._library = library  # keeps the shared object loaded
+        built = tuple((ctypes.c_int * 3).in_dll(library, 'aghf_sizes'))
+        if built != (n, states, controls):
+            raise ValueError(f'kernel of sizes {built}, not {(n, states, controls)}')
         p, long_ = ctypes.c_void_p, ctypes.c_long
         self._action = library.aghf_action
         self._action.argtypes = [long_, p, p, p, p]
         self._action.restype = ctypes.c_double
         self._gradient = library.aghf_gradient
         self._gradient.argtypes = [long_, p, p, p, p, p, p]
-        self._gradient.restype = None
+        self._gradient.restype = ctypes.c_int
         self._solve = library.aghf_solve
         self._solve.argtypes = [long_, p, p, p, p, p]
         self._solve.restype = ctypes.c_int
@@ -413,8 +462,10 @@ class Kernel:
         N, n = X.shape
         g = np.empty((N, n))
         blocks = np.empty((N - 1, 2 * n, 2 * n)) if with_hessian else None
-        self._gradient(N, X.ctypes.data, dt.ctypes.data, d.ctypes.data, shift.ctypes.data,
-                       g.ctypes.data, None if blocks is None else blocks.ctypes.data)
+        if not self._gradient(N, X.ctypes.data, dt.ctypes.data, d.ctypes.data,
+                              shift.ctypes.data, g.ctypes.data,
+                              None if blocks is None else blocks.ctypes.data):
+            raise MemoryError('kernel: no memory for the Hessian')
         return g, blocks
 
     def solve(self, blocks: np.ndarray, free: np.ndarray, shift: np.ndarray,
@@ -536,7 +587,7 @@ def _open(path, tag: str, sizes: tuple[int, int, int]) -> Kernel | None:
         return None
     try:
         return Kernel(ctypes.CDLL(str(path)), *sizes)
-    except (OSError, AttributeError) as exc:  # not loadable here, or not a kernel
+    except (OSError, AttributeError, ValueError) as exc:  # not loadable here, or not a kernel
         log.info('kernel %s: not loadable (%s); the numpy path runs', path.name, exc)
         return None
 

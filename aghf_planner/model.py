@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import kernels, model_cache
+from .errors import SystemDefinitionError
 from .systems import System, compiled_inputs, complement_matrix
 
 if TYPE_CHECKING:  # sympy is imported only to derive a model, never for a cached one
@@ -51,6 +52,13 @@ class ArrayFunction:
         from . import codegen
 
         flat = [codegen.almost_everywhere(e) for e in expressions]
+        for e in flat:
+            stuck = codegen.not_differentiated(e)
+            if stuck is not None:
+                raise SystemDefinitionError(
+                    f'system: abs({stuck}) has no closed-form derivative, as {stuck} may not '
+                    'be real: write it so that the argument of abs is real, e.g. '
+                    'sqrt(abs(x)) for abs(sqrt(x))')
         nonzero = [(i, e) for i, e in enumerate(flat) if e != 0]
         # the entries that vary first, the constants last: a call stacks the first at once
         nonzero.sort(key=lambda item: not getattr(item[1], 'free_symbols', ()))

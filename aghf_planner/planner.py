@@ -171,6 +171,8 @@ def _plan(problem: Problem, on_snapshot, should_stop, deadline, t_start) -> Plan
     columns = complement_columns(system, state_curve(problem, grid))
     try:
         model = flow_model(system, problem.free_terminal_time, columns)
+    except SystemDefinitionError:
+        raise  # already says what is wrong with the system
     except (ValueError, ZeroDivisionError) as exc:
         raise SystemDefinitionError(f'system: F_bar = [F_c | F] is not invertible ({exc})'
                                     ) from None

@@ -15,6 +15,7 @@ from test_model_cache import clear_memory_caches, plan_in_new_process
 import aghf_planner as ap
 from aghf_planner import kernels, model_cache
 from aghf_planner.extraction import PathDiverged, drive, integrate_path
+from aghf_planner.flow import Discretization
 from aghf_planner.model import flow_model
 from aghf_planner.systems import complement_columns, get_system
 
@@ -95,15 +96,26 @@ def test_the_kernel_path_is_the_python_rk4(name, ftt, substeps):
                                    rtol=1e-13, atol=1e-13)
 
 
-LOG_SYSTEM = {'name': 'leaves_the_domain', 'states': ['x', 'y'], 'controls': ['u'],
-              'drift': ['log(x) + exp(x)', 0], 'inputs': [[1], [0]]}
+def two_states(drift: str) -> dict:
+    """x' = drift(x, y) + u, y' = 0: a system to take out of its domain."""
+    return {'name': 'domain', 'states': ['x', 'y'], 'controls': ['u'], 'drift': [drift, 0],
+            'inputs': [[1], [0]]}
+
+
+def model_of(definition: dict):
+    system = get_system(definition)
+    return flow_model(system, False, complement_columns(system, np.ones((1, 2))))
 
 
 @needs_cc
-@pytest.mark.parametrize('control', [-40.0, 1e3])
-def test_a_path_that_leaves_the_domain_is_diverged_at_the_same_time(control):
-    system = get_system(LOG_SYSTEM)
-    model = flow_model(system, False, complement_columns(system, np.ones((1, 2))))
+@pytest.mark.parametrize('drift,control', [
+    ('log(x) + exp(x)', -40.0),  # log of a negative
+    ('log(x) + exp(x)', 1e3),  # overflow
+    ('x**(1/3) + 1', -40.0),  # a negative base to a fractional power (complex in Python)
+    ('min(sqrt(x), 2)', -40.0),  # a NaN that fmin would drop
+])
+def test_a_path_that_leaves_the_domain_is_diverged_at_the_same_time(drift, control):
+    model = model_of(two_states(drift))
     assert model.kernel is not None
     time, inputs, x0 = np.linspace(0, 1, 11), np.full((11, 1), control), np.array([0.5, 0.0])
     with pytest.raises(PathDiverged) as compiled:
@@ -111,6 +123,26 @@ def test_a_path_that_leaves_the_domain_is_diverged_at_the_same_time(control):
     with pytest.raises(PathDiverged) as python:
         integrate_path(model.dynamics, x0, time, inputs)
     assert compiled.value.time == python.value.time
+
+
+@needs_cc
+@pytest.mark.parametrize('drift', ['min(sqrt(x), 1) * y', 'x**(1/3) * y', 'abs(x) * sqrt(x) * y',
+                                   '100000000000000000000*y + x'])
+def test_the_kernel_gives_numpy_values_outside_the_domain_and_for_huge_constants(drift):
+    model = model_of(two_states(drift))
+    assert model.kernel is not None
+    grid = np.linspace(0, 1, 6)
+    disc = Discretization(model, grid, np.zeros((6, 2), bool), 100.0)
+    X = np.column_stack([np.linspace(-1, 1, 6), np.linspace(0.2, 0.7, 6)])  # x < 0 at first
+    ref = without_kernel(disc)
+    with np.errstate(all='ignore'):
+        pairs = [(disc.action(X), ref.action(X)), (disc.gradient(X), ref.gradient(X)),
+                 *zip(disc.gradient(X, with_hessian=True), ref.gradient(X, with_hessian=True))]
+    for ours, theirs in pairs:
+        ours, theirs = np.asarray(ours), np.asarray(theirs)
+        np.testing.assert_array_equal(np.isfinite(ours), np.isfinite(theirs))
+        finite = np.isfinite(theirs)
+        np.testing.assert_allclose(ours[finite], theirs[finite], rtol=1e-12)
 
 
 @needs_cc

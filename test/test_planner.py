@@ -239,6 +239,18 @@ def test_singular_complement_is_an_invalid_system():
     assert 'singular' in r.message or 'invertible' in r.message
 
 
+@pytest.mark.parametrize('drift, inner', [('abs(sqrt(x))*y', 'sqrt(x)'),
+                                          ('abs(log(x)) + y', 'log(x)')])
+def test_abs_of_a_possibly_complex_value_is_an_invalid_system(drift, inner):
+    # sympy cannot tell sqrt(x) or log(x) is real, so the derivative of abs of it stays
+    # unevaluated: the answer says what to write instead, not an internal error.
+    r = ap.plan({'system': {'states': ['x', 'y'], 'controls': ['u'], 'drift': [drift, 0],
+                            'inputs': [[1], [0]]},
+                 'start': [1, 0.5], 'goal': [2, 0.5], 'terminal_time': 1})
+    assert r.status is ap.PlanStatus.INVALID_SYSTEM, r.message
+    assert inner in r.message and 'real' in r.message and '\n' not in r.message
+
+
 def test_complement_singular_on_the_initial_curve_is_an_invalid_system():
     # F_c = (x, 0) vanishes at x = 0, which the straight line from x = -1 to 1 crosses at its
     # middle node (101 nodes).
