@@ -35,9 +35,9 @@ from . import model_cache
 log = logging.getLogger(__name__)
 
 ENV = 'AGHF_KERNELS'
-COMPILE_TIMEOUT = 120.0
+COMPILE_TIMEOUT = 60.0
 """Seconds the C compiler may take for one kernel before the numpy path is used instead."""
-MAX_SOURCE_BYTES = 4 << 20
+MAX_SOURCE_BYTES = 1 << 20
 """A kernel whose source would be larger than this is not generated (the numpy path runs)."""
 FLAGS = ('-O2', '-ffp-contract=off', '-fPIC', '-shared')
 """The compiler's options: IEEE arithmetic as numpy's (no -ffast-math, no fused multiply-adds)."""
