@@ -41,6 +41,8 @@ MAX_ENTRIES = 2000
 """When the folder holds more entries than this, the oldest are removed (a node sees many
 systems; the folder stays bounded)."""
 FILENAME = '<aghf-model-cache>'
+STALE_TEMPORARY_SECONDS = 3600.0
+"""A temporary file this old is a dead writer's (a process killed while writing or compiling)."""
 
 # Modules whose names the generated code may use; a name bound to anything else is not cached.
 _REFERENCE_MODULES = ('numpy', 'math', 'functools', 'builtins')
@@ -196,17 +198,23 @@ def store(kind: str, key: str, data: Any) -> bool:
 
 
 def _prune(folder: Path) -> None:
-    """Remove the oldest entries (and compiled kernels) beyond :data:`MAX_ENTRIES`."""
+    """Remove the oldest entries (and compiled kernels) beyond :data:`MAX_ENTRIES`, and the
+    temporary files of writers that died before renaming them (older than an hour)."""
+    import time
+
     try:
         with os.scandir(folder) as listing:
-            entries = [(e.stat(follow_symlinks=False).st_mtime, e.path) for e in listing
-                       if e.name.endswith(('.json', '.so')) and e.is_file(follow_symlinks=False)]
+            files = [(e.name, e.stat(follow_symlinks=False).st_mtime, e.path) for e in listing
+                     if e.name.endswith(('.json', '.so')) and e.is_file(follow_symlinks=False)]
     except OSError:
         return
-    if len(entries) <= MAX_ENTRIES:
-        return
-    entries.sort()
-    for _, path in entries[:len(entries) - MAX_ENTRIES]:
+    stale = time.time() - STALE_TEMPORARY_SECONDS
+    entries = [(mtime, path) for name, mtime, path in files if not name.startswith('.tmp-')]
+    doomed = [path for name, mtime, path in files if name.startswith('.tmp-') and mtime < stale]
+    if len(entries) > MAX_ENTRIES:
+        entries.sort()
+        doomed += [path for _, path in entries[:len(entries) - MAX_ENTRIES]]
+    for path in doomed:
         try:
             os.unlink(path)
         except OSError:

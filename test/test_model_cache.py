@@ -329,3 +329,23 @@ def test_solver_process_answers_its_first_request_without_deriving(tmp_path, mon
 def test_data_that_is_not_json_is_not_stored(cache, data):
     assert model_cache.store('odd', 'key', data) is False
     assert model_cache.load('odd', 'key') is None
+
+
+def test_the_folder_stays_bounded_and_dead_writers_leave_nothing_for_long(cache, monkeypatch):
+    monkeypatch.setattr(model_cache, 'MAX_ENTRIES', 2)
+    for i in range(3):
+        assert model_cache.store('probe', f'key {i}', {'i': i})
+        path = next(p for p in cache.glob('probe-*.json') if json.loads(p.read_text())[
+            'data'] == {'i': i})
+        os.utime(path, (1000.0 + i, 1000.0 + i))  # the first is the oldest
+    stale, fresh = cache / '.tmp-dead.so', cache / '.tmp-writing.json'
+    stale.write_bytes(b'half a kernel')
+    fresh.write_text('{')
+    old = os.stat(stale).st_mtime - 2 * model_cache.STALE_TEMPORARY_SECONDS
+    os.utime(stale, (old, old))
+    assert model_cache.store('probe', 'key 3', {'i': 3})
+    kept = sorted(json.loads(p.read_text())['data']['i'] for p in cache.glob('probe-*.json'))
+    assert kept == [2, 3]
+    assert not stale.exists() and fresh.exists()
+    assert model_cache.load('probe', 'key 0') is None and model_cache.load('probe', 'key 3') == {
+        'i': 3}
