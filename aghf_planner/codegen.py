@@ -1,4 +1,5 @@
-"""Compiling sympy expressions to numpy without letting a user's names into the generated code.
+"""Compiling sympy expressions to numpy (and printing them as C) without letting a user's names
+into the generated code.
 
 ``sympy.lambdify`` prints symbols by name into Python source that runs in numpy's (or math's)
 namespace, and prints many functions and constants by their bare names (``arcsin(x)``, ``e``):
@@ -15,6 +16,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import sympy
+from sympy.printing.c import C99CodePrinter
 from sympy.printing.numpy import NumPyPrinter
 
 GENERATED_PREFIX = '__aghf_arg'
@@ -31,6 +33,43 @@ class _RenamingPrinter(NumPyPrinter):
     def _print_Symbol(self, expr: sympy.Symbol) -> str:
         name = self._names.get(expr)
         return name if name is not None else super()._print_Symbol(expr)
+
+
+class CPrinter(C99CodePrinter):
+    """C99's printer (strict) for :mod:`aghf_planner.kernels`, each symbol under its name in
+    ``names`` (a KeyError for any other), and for numpy's values: integers as doubles (a
+    30-digit integer literal would overflow), the cube root as the power it is (``cbrt`` of a
+    negative is real, numpy's power NaN), and min, max and sign keeping a NaN (the kernel's
+    ``aghf_min``, ``aghf_max``, ``aghf_sign``)."""
+
+    def __init__(self, names: dict[sympy.Symbol, str]):
+        super().__init__()
+        self._names = names
+
+    def _print_Symbol(self, expr: sympy.Symbol) -> str:
+        return self._names[expr]
+
+    def _print_Integer(self, expr: sympy.Integer) -> str:
+        return f'{int(expr)}.0'
+
+    def _print_Pow(self, expr: sympy.Pow) -> str:
+        if expr.exp == sympy.Rational(1, 3):
+            return f'pow({self._print(expr.base)}, 1.0/3.0)'
+        return super()._print_Pow(expr)
+
+    def _print_Min(self, expr: sympy.Min) -> str:
+        return _nested('aghf_min', [self._print(a) for a in expr.args])
+
+    def _print_Max(self, expr: sympy.Max) -> str:
+        return _nested('aghf_max', [self._print(a) for a in expr.args])
+
+    def _print_sign(self, expr: sympy.sign) -> str:
+        return f'aghf_sign({self._print(expr.args[0])})'
+
+
+def _nested(function: str, args: list[str]) -> str:
+    """``f(a, f(b, c))`` for a two-argument ``f`` of several arguments."""
+    return args[0] if len(args) == 1 else f'{function}({args[0]}, {_nested(function, args[1:])})'
 
 
 def _flat_symbols(args: Any) -> Iterable[sympy.Symbol]:

@@ -358,32 +358,8 @@ def _assignments(entries: list, arguments: dict[str, list], dense: bool = False)
     when ``dense``), their common subexpressions first (as ``const double t<i>``); the symbols
     of ``arguments[name]`` are printed as ``name[i]``."""
     import sympy
-    from sympy.printing.c import C99CodePrinter
 
-    class Printer(C99CodePrinter):
-        """C99's printer, but for numpy's values: integers as doubles (a 30-digit integer
-        literal would overflow), the cube root as the power it is (``cbrt`` of a negative is
-        real, numpy's power NaN), and min, max and sign keeping a NaN."""
-
-        def _print_Symbol(self, expr):
-            return names[expr]  # a KeyError: a symbol that is not an argument
-
-        def _print_Integer(self, expr):
-            return f'{int(expr)}.0'
-
-        def _print_Pow(self, expr):
-            if expr.exp == sympy.Rational(1, 3):
-                return f'pow({self._print(expr.base)}, 1.0/3.0)'
-            return super()._print_Pow(expr)
-
-        def _print_Min(self, expr):
-            return _nested('aghf_min', [self._print(a) for a in expr.args])
-
-        def _print_Max(self, expr):
-            return _nested('aghf_max', [self._print(a) for a in expr.args])
-
-        def _print_sign(self, expr):
-            return f'aghf_sign({self._print(expr.args[0])})'
+    from . import codegen
 
     nonzero = [(array, i, e) for array, i, e in entries if dense or e != 0]
     temps = sympy.numbered_symbols('__aghf_kernel_t')
@@ -392,7 +368,7 @@ def _assignments(entries: list, arguments: dict[str, list], dense: bool = False)
     names = {sym: f'{name}[{i}]' for name, symbols in arguments.items()
              for i, sym in enumerate(symbols)}
     names.update({sym: f't{i}' for i, (sym, _) in enumerate(replacements)})
-    printer = Printer()
+    printer = codegen.CPrinter(names)
 
     def code(expr) -> str:
         text = printer.doprint(expr)
@@ -408,17 +384,11 @@ def _assignments(entries: list, arguments: dict[str, list], dense: bool = False)
     return '\n'.join(lines)
 
 
-def _nested(function: str, args: list[str]) -> str:
-    """``f(a, f(b, c))`` for a two-argument ``f`` of several arguments."""
-    return args[0] if len(args) == 1 else f'{function}({args[0]}, {_nested(function, args[1:])})'
-
-
 _C_NAMES = frozenset({
     'aghf_min', 'aghf_max', 'aghf_sign',
     'sin', 'cos', 'tan', 'asin', 'acos', 'atan', 'atan2', 'sinh', 'cosh', 'tanh', 'asinh',
-    'acosh', 'atanh', 'exp', 'log', 'log2', 'log10', 'log1p', 'expm1', 'sqrt', 'cbrt', 'pow',
-    'fabs', 'fmin', 'fmax', 'floor', 'ceil', 'hypot', 'M_PI', 'M_E', 'HUGE_VAL', 'NAN',
-    'INFINITY'})
+    'acosh', 'atanh', 'exp', 'log', 'log2', 'log10', 'log1p', 'expm1', 'sqrt', 'pow', 'fabs',
+    'floor', 'ceil', 'hypot', 'M_PI', 'M_E', 'HUGE_VAL', 'NAN', 'INFINITY'})
 """The names printed expressions may use besides their arguments and temporaries: C's math
 functions and constants."""
 _C_TEXT = re.compile(r'[\w\s.+\-*/(),\[\]<>=!?:&|]*', re.ASCII)

@@ -461,7 +461,7 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol], pat
     w = inverse * (sympy.Matrix(v) - h)
     jac = w.jacobian(z)
     hess = [jac[i, :].jacobian(z) for i in range(dim)]
-    first = list(w) + list(jac)
+    first = [codegen.almost_everywhere(e) for e in [*w, *jac]]  # w, then dw/dz
     second = [codegen.almost_everywhere(e) for H in hess for e in H]
     return {'closed_form': (
         ArrayFunction(list(inverse), (dim, dim), x),
@@ -470,7 +470,7 @@ def _closed_form(fbar: sympy.Matrix, h: sympy.Matrix, x: list[sympy.Symbol], pat
         # w, dw/dz and d2w/dz2 in one function: one call, their common subexpressions once
         ArrayFunction(first + second, (len(first) + 4 * dim**3,), z),
     ), 'kernel_source': None if model_cache.cache_dir() is None else kernels.kernel_source(
-        *([codegen.almost_everywhere(e) for e in part] for part in (w, jac)), second, z, *paths)}
+        first[:dim], first[dim:], second, z, *paths)}
     # (with the cache off there is no folder to compile a kernel into: no source either)
 
 

@@ -26,6 +26,7 @@ import logging
 import os
 import stat
 import sys
+import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from types import CodeType, ModuleType
@@ -200,8 +201,6 @@ def store(kind: str, key: str, data: Any) -> bool:
 def _prune(folder: Path) -> None:
     """Remove the oldest entries (and compiled kernels) beyond :data:`MAX_ENTRIES`, and the
     temporary files of writers that died before renaming them (older than an hour)."""
-    import time
-
     try:
         with os.scandir(folder) as listing:
             files = [(e.name, e.stat(follow_symlinks=False).st_mtime, e.path) for e in listing
