@@ -14,10 +14,11 @@ the parallel-parking service request (100 grid points):
 - the **floor** under that overhead: the round trip of the same request to a bare rclpy
   service (another process) that answers with the same answer, built before: what rclpy and DDS
   cost for this answer (converting 100 poses and points to C and back, and the transport),
-  whatever the node does. Twice: answered at once, and answered after sleeping the plan's
-  median time (its round trip minus the sleep), since the processes then wait idle as they do
-  for a plan: on this VM an idle CPU is halted (cpuidle haltpoll, no polling) and wakes slower,
-  with colder caches;
+  whatever the node does. Twice: answered at once, and answered after sleeping as long as the
+  node's request just before planned (its round trip minus the sleep; these alternate with the
+  node's requests), since the processes then wait idle as they do for a plan: on this VM an
+  idle CPU is halted (cpuidle haltpoll, no polling) and wakes slower, with colder caches;
+- the node's **own share**: each warm overhead minus the idle floor measured right after it;
 - in this process, the parts of the overhead the node pays: the request turned into a problem,
   the answer built from the plan, and the answer serialised and deserialised (which rclpy does
   for the node and the client).
@@ -62,26 +63,27 @@ def _wait_ready(node, timeout: float = READY_WITHIN) -> None:
         time.sleep(0.05)
 
 
-def _round_trips(client, count: int, timeout_field: float = 0.0
-                 ) -> tuple[list[float], list[float]]:
-    """Round trips of ``count`` parking requests, and each answer's planning_time (s)."""
+def _round_trip(client, timeout_field: float = 0.0) -> tuple[float, float]:
+    """One parking request's round trip and its answer's planning_time (s)."""
     from planner_harness import parking_request
 
-    trips, plans = [], []
-    for _ in range(count):
-        request = parking_request()
-        if timeout_field:
-            request.timeout = timeout_field
-        t0 = time.perf_counter()
-        answer = client.call(request, timeout=60.0)
-        trips.append(time.perf_counter() - t0)
-        plans.append(answer.planning_time)
-        assert answer.error_code == 0, answer.error_msg
-    return trips, plans
+    request = parking_request()
+    if timeout_field:
+        request.timeout = timeout_field
+    t0 = time.perf_counter()
+    answer = client.call(request, timeout=60.0)
+    trip = time.perf_counter() - t0
+    assert answer.error_code == 0, answer.error_msg
+    return trip, answer.planning_time
 
 
 def over_dds(repeats: int) -> dict:
-    """First-request round trip and warm overheads of a fresh node, and the floor (seconds)."""
+    """First-request round trip and warm overheads of a fresh node, and the floors (seconds).
+
+    The warm requests alternate with the idle floor's (each sleeping the plan before it), so
+    that the VM's drifting speed is in both alike and their difference, the node's own share,
+    is paired.
+    """
     env = _env()
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
     import rclpy
@@ -98,16 +100,19 @@ def over_dds(repeats: int) -> dict:
         try:
             client.wait_for_planner(node, timeout=READY_WITHIN)
             _wait_ready(node)
+            for other in (bare, delayed):
+                assert other.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
             time.sleep(SETTLE)
-            trips, plans = _round_trips(client, repeats + 1)
-            assert bare.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
-            time.sleep(SETTLE)
-            floor, _ = _round_trips(bare, repeats + 1)
-            assert delayed.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
-            time.sleep(SETTLE)
-            delay = _median(plans[1:])
-            # the echo server sleeps what the request's timeout says (a bench-only convention)
-            idle_floor, _ = _round_trips(delayed, repeats + 1, timeout_field=delay)
+            first = _round_trip(client)
+            _round_trip(bare)
+            _round_trip(delayed, timeout_field=first[1])
+            floor = [_round_trip(bare)[0] for _ in range(repeats)]
+            warm, idle = [], []
+            for _ in range(repeats):
+                trip, planned = _round_trip(client)
+                warm.append((trip, planned))
+                # the echo server sleeps what the request's timeout says (a bench-only rule)
+                idle.append(_round_trip(delayed, timeout_field=planned)[0] - planned)
         finally:
             client.destroy()
             bare.destroy()
@@ -115,13 +120,15 @@ def over_dds(repeats: int) -> dict:
             rclpy.shutdown()
             node.stop()
             echo.stop()
-    overheads = [t - p for t, p in zip(trips[1:], plans[1:], strict=True)]
-    return {'first_round_trip_s': trips[0], 'first_plan_s': plans[0],
-            'warm_round_trip_s': _median(trips[1:]), 'warm_plan_s': _median(plans[1:]),
+    overheads = [t - p for t, p in warm]
+    return {'first_round_trip_s': first[0], 'first_plan_s': first[1],
+            'warm_round_trip_s': _median([t for t, _ in warm]),
+            'warm_plan_s': _median([p for _, p in warm]),
             'warm_overhead_s': _median(overheads),
             'warm_overhead_p90_s': sorted(overheads)[int(0.9 * (len(overheads) - 1))],
-            'floor_round_trip_s': _median(floor[1:]),
-            'idle_floor_s': _median(idle_floor[1:]) - delay}
+            'floor_round_trip_s': _median(floor),
+            'idle_floor_s': _median(idle),
+            'node_share_s': _median([o - f for o, f in zip(overheads, idle, strict=True)])}
 
 
 def _parking_answer() -> tuple:
@@ -210,6 +217,8 @@ def markdown(node: dict, parts: dict) -> str:
         f'{ms(node["floor_round_trip_s"])} |',
         f'| floor after an idle wait: the same, answered after sleeping for the plan, minus '
         f'it | {ms(node["idle_floor_s"])} |',
+        f'| node share: each overhead minus the idle floor alternated with it, '
+        f'median | {ms(node["node_share_s"])} |',
         f'| of the overhead: request to problem | {ms(parts["request_to_problem_s"])} |',
         f'| of the overhead: answer from the plan ({parts["points"]} poses and points) | '
         f'{ms(parts["answer_from_plan_s"])} |',
