@@ -9,10 +9,12 @@ As ros2/examples' queueing action server and Nav2's planner server: the callback
 coroutines on one SingleThreadedExecutor that never block it. An admitted request goes into a
 bounded ``collections.deque`` and its callback awaits the future that the one worker thread
 completes; the worker hands each request to the solver process
-(:mod:`aghf_planner.solver_process`), so a plan that overruns its time limit or ignores a cancel
-(in a step the core cannot interrupt) is killed with its process instead of keeping the node
-busy. A request that finds the planner busy is answered BUSY at once (``busy_policy: reject``)
-or waits in the queue (``queue``). Requests become problems, and results answers, only through
+(:mod:`aghf_planner.solver_process`; a request that finds the worker idle is sent there by its
+callback already, so that the plan starts before the worker thread gets the GIL), so a plan
+that overruns its time limit or ignores a cancel (in a step the core cannot interrupt) is
+killed with its process instead of keeping the node busy. A request that finds the planner
+busy is answered BUSY at once (``busy_policy: reject``) or waits in the queue (``queue``).
+Requests become problems, and results answers, only through
 :mod:`msg_adapters`.
 
 Run: ``aghf-planner-node`` or ``python -m aghf_planner.node [--ros-args -p name:=value ...]``.
@@ -62,7 +64,7 @@ from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.errors import ProblemError
 from aghf_planner.limits import Limits
 from aghf_planner.result import PlanResult, PlanStatus, Snapshot
-from aghf_planner.solver_process import START_TIMEOUT, SolverProcess
+from aghf_planner.solver_process import START_TIMEOUT, Sent, SolverProcess
 from aghf_planner.systems import MAX_DIMENSION
 from msg_adapters import (
     ErrorCode,
@@ -208,6 +210,13 @@ class Job:
     t0: float
     done: Future = field(default_factory=Future)
     summary: str = ''  # the log line of its outcome, once planned
+    sent: Sent | None = None  # sent to the solver process at admission (it found it idle)
+
+    @property
+    def wants_snapshots(self) -> bool:
+        """Whether the solver process streams the flow's snapshots: a goal's feedback, a
+        recording."""
+        return self.goal is not None or self.plan.record or self.settings.record_by_default
 
 
 class PlannerNode(Node):
@@ -328,7 +337,8 @@ class PlannerNode(Node):
         """Accept; a goal still in the queue leaves it at once, answered CANCELLED (rclpy then
         moves it to CANCELING, and _on_execute ends it CANCELED)."""
         with self._lock:
-            job = next((j for j in self._queue if j.goal is goal_handle), None)
+            job = next((j for j in self._queue if j.goal is goal_handle and j.sent is None),
+                       None)  # a job sent already is planning: the solver sees the cancel
             if job is not None:
                 self._queue.remove(job)
         if job is not None:
@@ -372,6 +382,11 @@ class PlannerNode(Node):
                 return self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN)
             if not self._admit(settings.capacity):
                 return fill_error(answer_type(), ErrorCode.BUSY, self._busy_message(settings))
+            if self._running is None and not self._queue:
+                # the worker is idle: the solver starts now, not once the worker has the GIL
+                # (after this callback and the executor's next wait set: 0.5-1 ms measured)
+                job.sent = self._process.send_if_ready(
+                    job.plan.problem, timeout=job.plan.timeout, snapshots=job.wants_snapshots)
             self._queue.append(job)
             self._lock.notify()
         self.get_logger().info(
@@ -445,9 +460,13 @@ class PlannerNode(Node):
             except Exception as exc:  # the last resort: log the trace, answer, stay up
                 self.get_logger().error(f'plan failed unexpectedly:\n{traceback.format_exc()}')
                 answer = self._error(job, ErrorCode.SOLVER_FAILED, f'internal error: {exc}')
+            self._finish(job, answer)
+            try:
+                self._process.recycle_if_big()  # between plans, once the answer is out
+            except OSError as exc:  # no new process: the next plan starts one, or says why
+                self.get_logger().error(f'the solver process was not replaced: {exc}')
             with self._lock:
                 self._running = None
-            self._finish(job, answer)
 
     def _answer(self, job: Job, result: PlanResult, recording: str, warnings: list[str]):
         """The answer to ``job`` from its plan, and its log line (``job.summary``)."""
@@ -480,7 +499,7 @@ class PlannerNode(Node):
         def should_stop() -> bool:
             return self._stopping or (goal_handle is not None and goal_handle.is_cancel_requested)
 
-        if should_stop():  # cancelled (or shut down) just as its turn came: never started
+        if job.sent is None and should_stop():  # cancelled as its turn came: never started
             return PlanResult(success=False, status=PlanStatus.CANCELLED,
                               message=NOT_STARTED), '', []
         warnings: list[str] = []
@@ -513,7 +532,8 @@ class PlannerNode(Node):
         wants_snapshots = recorder is not None or goal_handle is not None
         result = self._process.plan(job.plan.problem, timeout=job.plan.timeout,
                                     should_stop=should_stop,
-                                    on_snapshot=on_snapshot if wants_snapshots else None)
+                                    on_snapshot=on_snapshot if wants_snapshots else None,
+                                    sent=job.sent)
         if unsent is not None and not self._stopping:
             publish(unsent, time.monotonic())  # the last snapshot, at the final s
         if recorder is not None:

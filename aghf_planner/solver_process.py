@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable
 from multiprocessing.connection import wait
-from typing import Any
+from typing import Any, NamedTuple
 
 from .result import PlanResult, PlanStatus, Snapshot
 
@@ -50,6 +50,13 @@ RECYCLE_RSS_BYTES = 2 << 30
 POLL_PERIOD = 0.05
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _CONTEXT = multiprocessing.get_context('spawn')
+
+
+class Sent(NamedTuple):
+    """A problem sent to the child: when, and the monotonic deadline of its plan."""
+
+    t0: float
+    deadline: float
 
 
 def _stopped(status: PlanStatus, message: str, t0: float) -> PlanResult:
@@ -183,30 +190,53 @@ class SolverProcess:
         return True
 
     # --- one plan ------------------------------------------------------------------------------
+    def send_if_ready(self, problem: Any, *, timeout: float, snapshots: bool) -> Sent | None:
+        """Send ``problem`` to the process now if it is ready (its models derived), so that it
+        plans while the caller goes on; None if it is not (then :meth:`plan` starts it). The
+        caller owns the process as for :meth:`plan`, and passes the :class:`Sent` to it next."""
+        t0 = time.monotonic()
+        conn, proc = self._conn, self._proc
+        if not self._ready or conn is None or proc is None or not proc.is_alive():
+            return None
+        self._cancel.value = False
+        try:
+            conn.send((problem, timeout, snapshots))
+        except OSError:  # it died just now: plan() starts another
+            return None
+        return Sent(t0, t0 + timeout)
+
     def plan(self, problem: Any, *, timeout: float,
              on_snapshot: Callable[[Snapshot], None] | None = None,
-             should_stop: Callable[[], bool] | None = None) -> PlanResult:
+             should_stop: Callable[[], bool] | None = None,
+             sent: Sent | None = None) -> PlanResult:
         """``aghf_planner.plan(problem, ...)`` in the child; never raises, never outlives
-        ``timeout`` (or a cancel) by more than the grace."""
-        t0 = time.monotonic()
-        deadline = t0 + timeout
+        ``timeout`` (or a cancel) by more than the grace. With ``sent`` (from
+        :meth:`send_if_ready`), the child has ``problem`` already: only its answer is awaited."""
+        if sent is not None:
+            t0, deadline = sent
+        else:
+            t0 = time.monotonic()
+            deadline = t0 + timeout
         stop = should_stop or (lambda: False)
-        self.start()
         try:
-            if not self.wait_ready(min(timeout, START_TIMEOUT), stop):
-                if stop():
-                    return _stopped(PlanStatus.CANCELLED, 'cancelled before planning began', t0)
-                if time.monotonic() > deadline:
-                    return _stopped(PlanStatus.TIMEOUT, 'the time limit ran out while the '
-                                    'solver process was starting', t0)
-                self._kill(f'not ready in {START_TIMEOUT:g} s')
-                return _stopped(PlanStatus.INTERNAL_ERROR, 'internal error: the solver process '
-                                f'did not start in {START_TIMEOUT:g} s', t0)
-            self._cancel.value = False
-            conn = self._conn
-            if conn is None:
-                raise EOFError('the solver process was closed')
-            conn.send((problem, max(deadline - time.monotonic(), 1e-6), on_snapshot is not None))
+            if sent is None:
+                self.start()
+                if not self.wait_ready(min(timeout, START_TIMEOUT), stop):
+                    if stop():
+                        return _stopped(PlanStatus.CANCELLED, 'cancelled before planning began',
+                                        t0)
+                    if time.monotonic() > deadline:
+                        return _stopped(PlanStatus.TIMEOUT, 'the time limit ran out while the '
+                                        'solver process was starting', t0)
+                    self._kill(f'not ready in {START_TIMEOUT:g} s')
+                    return _stopped(PlanStatus.INTERNAL_ERROR, 'internal error: the solver '
+                                    f'process did not start in {START_TIMEOUT:g} s', t0)
+                self._cancel.value = False
+                conn = self._conn
+                if conn is None:
+                    raise EOFError('the solver process was closed')
+                conn.send((problem, max(deadline - time.monotonic(), 1e-6),
+                           on_snapshot is not None))
             return self._await_result(t0, deadline, stop, on_snapshot)
         except (EOFError, OSError) as exc:
             how = self._died()
@@ -222,7 +252,6 @@ class SolverProcess:
         while True:
             message = self._receive(POLL_PERIOD)
             if message is not None and message[0] == 'result':
-                self._recycle_if_big()
                 return message[1]
             if message is not None and on_snapshot is not None:
                 on_snapshot(message[1])
@@ -244,7 +273,9 @@ class SolverProcess:
                     'the system',
                     t0)
 
-    def _recycle_if_big(self) -> None:
+    def recycle_if_big(self) -> None:
+        """Replace the process if its memory grew past :data:`RECYCLE_RSS_BYTES` (call it
+        between plans: reading /proc takes 0.1-0.2 ms, better spent after an answer is out)."""
         pid = self.pid
         if pid is not None and _rss_bytes(pid) > RECYCLE_RSS_BYTES:
             self._kill(f'its memory grew over {RECYCLE_RSS_BYTES >> 20} MiB')

@@ -271,6 +271,30 @@ def test_the_core_itself_stops_a_plan_at_its_time_limit():
     assert result.message == 'the time limit ran out during the flow', result.message
 
 
+def test_a_problem_sent_at_once_is_planned_and_cancelled_as_one_sent_by_plan():
+    # send_if_ready: None until the process has said it is ready; then the plan runs while the
+    # caller goes on, a cancel reaches it, and the next plan gets its own answer, not the
+    # cancelled one's
+    small, large = (load_problem(parking_mapping(grid_points=n)) for n in (30, 1000))
+    solver = SolverProcess()
+    try:
+        assert solver.send_if_ready(small, timeout=60.0, snapshots=False) is None
+        assert solver.plan(small, timeout=60.0).status == PlanStatus.CONVERGED  # now ready
+        sent = solver.send_if_ready(small, timeout=60.0, snapshots=False)
+        assert sent is not None
+        planned = solver.plan(small, timeout=60.0, sent=sent)
+        sent = solver.send_if_ready(large, timeout=60.0, snapshots=True)
+        assert sent is not None
+        cancelled = solver.plan(large, timeout=60.0, sent=sent, should_stop=lambda: True,
+                                on_snapshot=lambda _snapshot: None)
+        after = solver.plan(small, timeout=60.0)
+    finally:
+        solver.close()
+    assert planned.status == PlanStatus.CONVERGED and len(planned.time) == 30
+    assert cancelled.status == PlanStatus.CANCELLED, cancelled.message
+    assert after.status == PlanStatus.CONVERGED and len(after.time) == 30
+
+
 def _cpu_seconds(pid):
     with open(f'/proc/{pid}/stat') as stat:
         fields = stat.read().rsplit(')', 1)[1].split()

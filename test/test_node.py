@@ -147,6 +147,24 @@ def test_action_cancel_during_the_flow_returns_cancelled_within_a_second(client)
     assert len(outcome.result.path.poses) == 0
 
 
+@pytest.mark.parametrize('wait', [0.0, 0.005])
+def test_a_goal_cancelled_as_it_starts_is_canceled_and_the_next_call_gets_its_own_plan(
+        client, wait):
+    # an idle node sends the goal to its solver process from the callback: the cancel must
+    # reach that plan, and its answer must not be taken for the next request's
+    handle = client.send_goal(_goal(**LONG_SOLVER))
+    assert handle.accepted
+    time.sleep(wait)
+    handle.cancel_goal_async()
+    outcome = client.result(handle.get_result_async(), timeout=30)
+    assert outcome.status == GoalStatus.STATUS_CANCELED
+    assert outcome.result.error_code == ErrorCode.CANCELLED
+    request = parking_request()
+    answer = client.call(request)
+    _check_parking(answer)
+    assert len(answer.path.poses) == request.grid_points != LONG_SOLVER['grid_points']
+
+
 def test_a_tiny_timeout_returns_timeout(client):
     goal = _goal(**LONG_SOLVER)
     goal.timeout = 0.01
