@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 
@@ -47,8 +47,9 @@ class SolverSettings:
     snapshots: int = 50
 
     def as_dict(self) -> dict[str, Any]:
-        """The settings as a plain mapping (for plan.json and the recording)."""
-        return asdict(self)
+        """The settings as a plain mapping (for plan.json and the recording); every value is a
+        scalar, so no copy is needed (``dataclasses.asdict`` deep-copies: 60 us a request)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True)

@@ -90,6 +90,13 @@ def test_every_solver_setting_has_a_bound():
             assert bound.low <= value <= bound.high, name
 
 
+def test_the_settings_mapping_is_dataclasses_asdict_and_holds_only_scalars():
+    # as_dict copies nothing: right only while every setting is a scalar
+    settings = SolverSettings(grid_points=40, form='preconditioned')
+    assert settings.as_dict() == dataclasses.asdict(settings)
+    assert all(type(v) in (bool, int, float, str) for v in settings.as_dict().values())
+
+
 @pytest.mark.parametrize('name', [n for n, b in SETTING_BOUNDS.items()
                                   if not b.choices and b.high])
 def test_every_numeric_setting_over_its_bound_is_refused_naming_it(name):
