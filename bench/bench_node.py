@@ -1,6 +1,7 @@
 """The planner node's own cost, over real DDS on loopback; prints a Markdown table.
 
     source scripts/env.sh && python bench/bench_node.py [--repeats 30] [--json FILE]
+        [--baseline CHECKOUT]
 
 Starts ``python -m aghf_planner.node`` (this run's own ROS_DOMAIN_ID, discovery on loopback),
 waits until it logs that its solver process is ready and :data:`SETTLE` s more (DDS discovery
@@ -17,8 +18,13 @@ the parallel-parking service request (100 grid points):
   whatever the node does. Twice: answered at once, and answered after sleeping as long as the
   node's request just before planned (its round trip minus the sleep; these alternate with the
   node's requests), since the processes then wait idle as they do for a plan: on this VM an
-  idle CPU is halted (cpuidle haltpoll, no polling) and wakes slower, with colder caches;
+  idle CPU is halted (cpuidle haltpoll, no polling) and wakes slower, with colder caches.
+  And the same bare service answering an empty answer: what the answer's size costs is the
+  difference;
 - the node's **own share**: each warm overhead minus the idle floor measured right after it;
+- with ``--baseline CHECKOUT`` (another checkout of the project, e.g. ``git worktree add
+  /tmp/old <commit>``), that checkout's node too, its requests alternating with this one's, and
+  the paired difference of their overheads: what a change did, whatever the VM's speed;
 - in this process, the parts of the overhead the node pays: the request turned into a problem,
   the answer built from the plan, and the answer serialised and deserialised (which rclpy does
   for the node and the client).
@@ -77,12 +83,37 @@ def _round_trip(client, timeout_field: float = 0.0) -> tuple[float, float]:
     return trip, answer.planning_time
 
 
-def over_dds(repeats: int) -> dict:
+def _measure(clients: dict, repeats: int) -> tuple:
+    """The first request's (round trip, plan), the floors' round trips, the warm (round trip,
+    plan) of the node (and the baseline) and the idle floors, alternated as over_dds says."""
+    first = _round_trip(clients['node'])
+    for name in clients:
+        if name != 'node':
+            _round_trip(clients[name], timeout_field=first[1] * (name == 'echo_delayed'))
+    floors: dict[str, list[float]] = {'echo': [], 'echo_empty': []}
+    for _ in range(repeats):
+        for name, trips in floors.items():
+            trips.append(_round_trip(clients[name])[0])
+    nodes = [name for name in ('node', 'baseline') if name in clients]
+    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in nodes}
+    idle = []
+    for i in range(repeats):
+        for name in nodes[::1 if i % 2 else -1]:
+            runs[name].append(_round_trip(clients[name]))
+        # the echo server sleeps what the request's timeout says (a bench-only rule)
+        planned = runs['node'][-1][1]
+        idle.append(_round_trip(clients['echo_delayed'], timeout_field=planned)[0] - planned)
+    return first, floors, runs, idle
+
+
+def over_dds(repeats: int, baseline: Path | None = None) -> dict:
     """First-request round trip and warm overheads of a fresh node, and the floors (seconds).
 
-    The warm requests alternate with the idle floor's (each sleeping the plan before it), so
-    that the VM's drifting speed is in both alike and their difference, the node's own share,
-    is paired.
+    The warm requests alternate with the idle floor's (each sleeping the plan before it), and
+    with a ``baseline`` node's (another checkout of the project) when given, so that the VM's
+    drifting speed is in all alike and their differences (the node's own share, the change
+    against the baseline) are paired. The floors with this answer and with an empty one
+    alternate too.
     """
     env = _env()
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
@@ -90,45 +121,51 @@ def over_dds(repeats: int) -> dict:
     from planner_harness import PlannerClient, PlannerProcess
 
     with tempfile.TemporaryDirectory() as folder:
-        node = PlannerProcess(env, Path(folder) / 'node.log')
-        echo = PlannerProcess(env, Path(folder) / 'echo.log',
-                              command=[sys.executable, __file__, '--echo-server'])
+        processes = {'node': PlannerProcess(env, Path(folder) / 'node.log'),
+                     'echo': PlannerProcess(env, Path(folder) / 'echo.log',
+                                            command=[sys.executable, __file__, '--echo-server'])}
+        if baseline is not None:
+            processes['baseline'] = PlannerProcess(env, Path(folder) / 'baseline.log',
+                                                   namespace='/baseline', cwd=baseline)
         rclpy.init()
-        client = PlannerClient('aghf_bench_node_client')
-        bare = PlannerClient('aghf_bench_echo_client', planner=f'/{ECHO}')
-        delayed = PlannerClient('aghf_bench_delayed_client', planner=f'/{ECHO}_delayed')
+        clients = {'node': PlannerClient('aghf_bench_node_client')}
+        for kind in ('', '_empty', '_delayed'):
+            clients[f'echo{kind}'] = PlannerClient(f'aghf_bench_echo{kind}_client',
+                                                   planner=f'/{ECHO}{kind}')
+        if baseline is not None:
+            clients['baseline'] = PlannerClient('aghf_bench_baseline_client',
+                                                planner='/baseline/aghf_planner')
         try:
-            client.wait_for_planner(node, timeout=READY_WITHIN)
-            _wait_ready(node)
-            for other in (bare, delayed):
-                assert other.service.wait_for_service(timeout_sec=READY_WITHIN), echo.output()
+            for name in (name for name in ('node', 'baseline') if name in processes):
+                clients[name].wait_for_planner(processes[name], timeout=READY_WITHIN)
+                _wait_ready(processes[name])
+            for name in ('echo', 'echo_empty', 'echo_delayed'):
+                assert clients[name].service.wait_for_service(timeout_sec=READY_WITHIN), (
+                    processes['echo'].output())
             time.sleep(SETTLE)
-            first = _round_trip(client)
-            _round_trip(bare)
-            _round_trip(delayed, timeout_field=first[1])
-            floor = [_round_trip(bare)[0] for _ in range(repeats)]
-            warm, idle = [], []
-            for _ in range(repeats):
-                trip, planned = _round_trip(client)
-                warm.append((trip, planned))
-                # the echo server sleeps what the request's timeout says (a bench-only rule)
-                idle.append(_round_trip(delayed, timeout_field=planned)[0] - planned)
+            first, floors, runs, idle = _measure(clients, repeats)
         finally:
-            client.destroy()
-            bare.destroy()
-            delayed.destroy()
+            for client in clients.values():
+                client.destroy()
             rclpy.shutdown()
-            node.stop()
-            echo.stop()
-    overheads = [t - p for t, p in warm]
-    return {'first_round_trip_s': first[0], 'first_plan_s': first[1],
-            'warm_round_trip_s': _median([t for t, _ in warm]),
-            'warm_plan_s': _median([p for _, p in warm]),
-            'warm_overhead_s': _median(overheads),
-            'warm_overhead_p90_s': sorted(overheads)[int(0.9 * (len(overheads) - 1))],
-            'floor_round_trip_s': _median(floor),
-            'idle_floor_s': _median(idle),
-            'node_share_s': _median([o - f for o, f in zip(overheads, idle, strict=True)])}
+            for process in processes.values():
+                process.stop()
+    overheads = {name: [t - p for t, p in trips] for name, trips in runs.items()}
+    out = {'first_round_trip_s': first[0], 'first_plan_s': first[1],
+           'warm_round_trip_s': _median([t for t, _ in runs['node']]),
+           'warm_plan_s': _median([p for _, p in runs['node']]),
+           'warm_overhead_s': _median(overheads['node']),
+           'warm_overhead_p90_s': sorted(overheads['node'])[int(0.9 * (repeats - 1))],
+           'floor_round_trip_s': _median(floors['echo']),
+           'empty_floor_round_trip_s': _median(floors['echo_empty']),
+           'idle_floor_s': _median(idle),
+           'node_share_s': _median([o - f for o, f in zip(overheads['node'], idle,
+                                                          strict=True)])}
+    if baseline is not None:
+        out |= {'baseline_overhead_s': _median(overheads['baseline']),
+                'change_s': _median([o - b for o, b in zip(overheads['node'],
+                                                           overheads['baseline'], strict=True)])}
+    return out
 
 
 def _parking_answer() -> tuple:
@@ -159,6 +196,8 @@ def echo_server() -> None:
     rclpy.init()
     node = rclpy.create_node(ECHO)
     node.create_service(PlanMotion, f'/{ECHO}/plan', lambda _request, _response: answer)
+    empty = PlanMotion.Response()
+    node.create_service(PlanMotion, f'/{ECHO}_empty/plan', lambda _request, _response: empty)
 
     def after_sleeping(request, _response):
         time.sleep(request.timeout)
@@ -215,6 +254,8 @@ def markdown(node: dict, parts: dict) -> str:
         f'{ms(node["warm_overhead_s"])} ({ms(node["warm_overhead_p90_s"])}) |',
         f'| floor: the same answer from a bare rclpy service, round trip | '
         f'{ms(node["floor_round_trip_s"])} |',
+        f'| floor of an empty answer from it, round trip | '
+        f'{ms(node["empty_floor_round_trip_s"])} |',
         f'| floor after an idle wait: the same, answered after sleeping for the plan, minus '
         f'it | {ms(node["idle_floor_s"])} |',
         f'| node share: each overhead minus the idle floor alternated with it, '
@@ -225,6 +266,9 @@ def markdown(node: dict, parts: dict) -> str:
         f'| of the floor: serialising the answer ({parts["answer_bytes"]} bytes) | '
         f'{ms(parts["serialise_answer_s"])} |',
         f'| of the floor: deserialising it in the client | {ms(parts["deserialise_answer_s"])} |',
+        *([f'| the baseline node\'s overhead, alternated | {ms(node["baseline_overhead_s"])} |',
+           f'| this node less the baseline, paired median | {ms(node["change_s"])} |']
+          if 'change_s' in node else []),
     ])
 
 
@@ -232,11 +276,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--repeats', type=int, default=30, help='warm requests (default 30)')
     parser.add_argument('--json', type=Path, help='also write the numbers to this file')
+    parser.add_argument('--baseline', type=Path, metavar='CHECKOUT',
+                        help='also run the node of another checkout of the project (a git '
+                        'worktree of an older commit, say), alternated with this one')
     parser.add_argument('--echo-server', action='store_true', help=argparse.SUPPRESS)
     args, _ros_args = parser.parse_known_args()
     if args.echo_server:
         return echo_server()
-    results = {'node': over_dds(args.repeats), 'in_process': in_process()}
+    results = {'node': over_dds(args.repeats, args.baseline), 'in_process': in_process()}
     print(markdown(results['node'], results['in_process']))
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + '\n')
