@@ -529,10 +529,9 @@ class PlannerNode(Node):
             else:
                 unsent = snapshot
 
-        wants_snapshots = recorder is not None or goal_handle is not None
         result = self._process.plan(job.plan.problem, timeout=job.plan.timeout,
                                     should_stop=should_stop,
-                                    on_snapshot=on_snapshot if wants_snapshots else None,
+                                    on_snapshot=on_snapshot if job.wants_snapshots else None,
                                     sent=job.sent)
         if unsent is not None and not self._stopping:
             publish(unsent, time.monotonic())  # the last snapshot, at the final s

@@ -195,15 +195,21 @@ class SolverProcess:
         plans while the caller goes on; None if it is not (then :meth:`plan` starts it). The
         caller owns the process as for :meth:`plan`, and passes the :class:`Sent` to it next."""
         t0 = time.monotonic()
-        conn, proc = self._conn, self._proc
-        if not self._ready or conn is None or proc is None or not proc.is_alive():
+        proc = self._proc
+        if not self._ready or proc is None or not proc.is_alive():
             return None
-        self._cancel.value = False
         try:
-            conn.send((problem, timeout, snapshots))
-        except OSError:  # it died just now: plan() starts another
+            self._send(problem, timeout, snapshots)
+        except (EOFError, OSError):  # it died just now: plan() starts another
             return None
         return Sent(t0, t0 + timeout)
+
+    def _send(self, problem: Any, timeout: float, snapshots: bool) -> None:
+        conn = self._conn
+        if conn is None:
+            raise EOFError('the solver process was closed')
+        self._cancel.value = False
+        conn.send((problem, timeout, snapshots))
 
     def plan(self, problem: Any, *, timeout: float,
              on_snapshot: Callable[[Snapshot], None] | None = None,
@@ -231,12 +237,8 @@ class SolverProcess:
                     self._kill(f'not ready in {START_TIMEOUT:g} s')
                     return _stopped(PlanStatus.INTERNAL_ERROR, 'internal error: the solver '
                                     f'process did not start in {START_TIMEOUT:g} s', t0)
-                self._cancel.value = False
-                conn = self._conn
-                if conn is None:
-                    raise EOFError('the solver process was closed')
-                conn.send((problem, max(deadline - time.monotonic(), 1e-6),
-                           on_snapshot is not None))
+                self._send(problem, max(deadline - time.monotonic(), 1e-6),
+                           on_snapshot is not None)
             return self._await_result(t0, deadline, stop, on_snapshot)
         except (EOFError, OSError) as exc:
             how = self._died()
