@@ -19,8 +19,8 @@ the parallel-parking service request (100 grid points):
   node's request just before planned (its round trip minus the sleep; these alternate with the
   node's requests), since the processes then wait idle as they do for a plan: on this VM an
   idle CPU is halted (cpuidle haltpoll, no polling) and wakes slower, with colder caches.
-  And the same bare service answering an empty answer: what the answer's size costs is the
-  difference;
+  And the same bare service answering with the path alone (no trajectory) and with an empty
+  answer: what the answer's parts cost is the difference;
 - the node's **own share**: each warm overhead minus the idle floor measured right after it;
 - with ``--baseline CHECKOUT`` (another checkout of the project, e.g. ``git worktree add
   /tmp/old <commit>``), that checkout's node too, its requests alternating with this one's, and
@@ -90,7 +90,7 @@ def _measure(clients: dict, repeats: int) -> tuple:
     for name in clients:
         if name != 'node':
             _round_trip(clients[name], timeout_field=first[1] * (name == 'echo_delayed'))
-    floors: dict[str, list[float]] = {'echo': [], 'echo_empty': []}
+    floors: dict[str, list[float]] = {'echo': [], 'echo_path': [], 'echo_empty': []}
     for _ in range(repeats):
         for name, trips in floors.items():
             trips.append(_round_trip(clients[name])[0])
@@ -129,7 +129,7 @@ def over_dds(repeats: int, baseline: Path | None = None) -> dict:
                                                    namespace='/baseline', cwd=baseline)
         rclpy.init()
         clients = {'node': PlannerClient('aghf_bench_node_client')}
-        for kind in ('', '_empty', '_delayed'):
+        for kind in ('', '_path', '_empty', '_delayed'):
             clients[f'echo{kind}'] = PlannerClient(f'aghf_bench_echo{kind}_client',
                                                    planner=f'/{ECHO}{kind}')
         if baseline is not None:
@@ -139,7 +139,7 @@ def over_dds(repeats: int, baseline: Path | None = None) -> dict:
             for name in (name for name in ('node', 'baseline') if name in processes):
                 clients[name].wait_for_planner(processes[name], timeout=READY_WITHIN)
                 _wait_ready(processes[name])
-            for name in ('echo', 'echo_empty', 'echo_delayed'):
+            for name in ('echo', 'echo_path', 'echo_empty', 'echo_delayed'):
                 assert clients[name].service.wait_for_service(timeout_sec=READY_WITHIN), (
                     processes['echo'].output())
             time.sleep(SETTLE)
@@ -157,6 +157,7 @@ def over_dds(repeats: int, baseline: Path | None = None) -> dict:
            'warm_overhead_s': _median(overheads['node']),
            'warm_overhead_p90_s': sorted(overheads['node'])[int(0.9 * (repeats - 1))],
            'floor_round_trip_s': _median(floors['echo']),
+           'path_floor_round_trip_s': _median(floors['echo_path']),
            'empty_floor_round_trip_s': _median(floors['echo_empty']),
            'idle_floor_s': _median(idle),
            'node_share_s': _median([o - f for o, f in zip(overheads['node'], idle,
@@ -198,6 +199,8 @@ def echo_server() -> None:
     node.create_service(PlanMotion, f'/{ECHO}/plan', lambda _request, _response: answer)
     empty = PlanMotion.Response()
     node.create_service(PlanMotion, f'/{ECHO}_empty/plan', lambda _request, _response: empty)
+    path_only = PlanMotion.Response(path=answer.path)
+    node.create_service(PlanMotion, f'/{ECHO}_path/plan', lambda _request, _response: path_only)
 
     def after_sleeping(request, _response):
         time.sleep(request.timeout)
@@ -254,6 +257,8 @@ def markdown(node: dict, parts: dict) -> str:
         f'{ms(node["warm_overhead_s"])} ({ms(node["warm_overhead_p90_s"])}) |',
         f'| floor: the same answer from a bare rclpy service, round trip | '
         f'{ms(node["floor_round_trip_s"])} |',
+        f'| floor of the answer with its path only (no trajectory), round trip | '
+        f'{ms(node["path_floor_round_trip_s"])} |',
         f'| floor of an empty answer from it, round trip | '
         f'{ms(node["empty_floor_round_trip_s"])} |',
         f'| floor after an idle wait: the same, answered after sleeping for the plan, minus '
