@@ -382,7 +382,8 @@ class PlannerNode(Node):
                 return self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN)
             if not self._admit(settings.capacity):
                 return fill_error(answer_type(), ErrorCode.BUSY, self._busy_message(settings))
-            if self._running is None and not self._queue:
+            if self._running is None and not self._queue and not (
+                    goal_handle is not None and goal_handle.is_cancel_requested):
                 # the worker is idle: the solver starts now, not once the worker has the GIL
                 # (after this callback and the executor's next wait set: 0.5-1 ms measured)
                 job.sent = self._process.send_if_ready(
@@ -561,7 +562,7 @@ class PlannerNode(Node):
                 path, job.problem, frame_id=job.frame_id,
                 request_text=yaml.safe_dump(job.mapping, sort_keys=False),
             )
-        except OSError as exc:
+        except (OSError, RuntimeError, ValueError) as exc:  # RuntimeError: '~nosuchuser/'
             warnings.append(f'not recorded: recording_dir {settings.recording_dir!r}: {exc}')
             self.get_logger().warning(warnings[-1])
             return None, ''

@@ -91,6 +91,7 @@ class SolverProcess:
         self._proc: multiprocessing.process.BaseProcess | None = None
         self._conn: multiprocessing.connection.Connection | None = None
         self._ready = False
+        self._pending = False  # a problem was sent whose result has not been read yet
         self._closed = False
         self.started = 0
         self.start()
@@ -135,6 +136,7 @@ class SolverProcess:
 
     def _discard_locked(self) -> None:
         proc, conn, self._proc, self._conn = self._proc, self._conn, None, None
+        self._pending = False
         if conn is not None:
             conn.close()
         if proc is not None:
@@ -196,7 +198,7 @@ class SolverProcess:
         caller owns the process as for :meth:`plan`, and passes the :class:`Sent` to it next."""
         t0 = time.monotonic()
         proc = self._proc
-        if not self._ready or proc is None or not proc.is_alive():
+        if not self._ready or self._pending or proc is None or not proc.is_alive():
             return None
         try:
             self._send(problem, timeout, snapshots)
@@ -210,6 +212,7 @@ class SolverProcess:
             raise EOFError('the solver process was closed')
         self._cancel.value = False
         conn.send((problem, timeout, snapshots))
+        self._pending = True
 
     def plan(self, problem: Any, *, timeout: float,
              on_snapshot: Callable[[Snapshot], None] | None = None,
@@ -226,6 +229,8 @@ class SolverProcess:
         stop = should_stop or (lambda: False)
         try:
             if sent is None:
+                if self._pending:  # a plan sent before whose answer nobody read: it is stale
+                    self._kill('the answer of a plan sent before was never read')
                 self.start()
                 if not self.wait_ready(min(timeout, START_TIMEOUT), stop):
                     if stop():
@@ -254,6 +259,7 @@ class SolverProcess:
         while True:
             message = self._receive(POLL_PERIOD)
             if message is not None and message[0] == 'result':
+                self._pending = False
                 return message[1]
             if message is not None and on_snapshot is not None:
                 on_snapshot(message[1])

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -198,22 +199,26 @@ def test_an_unreachable_goal_in_the_fixed_time_is_not_converged_naming_terminal_
 
 
 # --- recording folders ---------------------------------------------------------------------------
-@pytest.mark.parametrize('where', ['missing', 'under a file'])
+@pytest.mark.parametrize('where', ['missing', 'under a file', 'in an unknown home'])
 def test_a_missing_or_unwritable_recording_dir_gives_a_plan_with_a_warning(client, tmp_path,
                                                                            where):
-    folder = tmp_path / 'missing' if where == 'missing' else tmp_path / 'afile' / 'sub'
+    folder = {'missing': str(tmp_path / 'missing'),
+              'under a file': str(tmp_path / 'afile' / 'sub'),
+              'in an unknown home': '~aghf_no_such_user_xyz/rec'}[where]  # expanduser fails
     (tmp_path / 'afile').write_text('a regular file: no folder can be made under it\n')
-    _set_parameter(client, 'recording_dir', str(folder))
+    _set_parameter(client, 'recording_dir', folder)
     try:
         request = parking_request(grid_points=30)
         request.record = True
         answer = client.call(request)
+        after = client.call(parking_request(grid_points=40))  # its own plan, not the one before
     finally:
         _set_parameter(client, 'recording_dir', str(tmp_path))
     assert answer.error_code == ErrorCode.NONE, answer.error_msg
-    assert answer.recording == '' and len(answer.path.poses) >= 30
-    assert 'not recorded' in answer.error_msg and str(folder) in answer.error_msg
-    assert not folder.exists()
+    assert answer.recording == '' and len(answer.path.poses) == 30
+    assert 'not recorded' in answer.error_msg and folder in answer.error_msg
+    assert not Path(folder).exists()
+    assert after.error_code == ErrorCode.NONE and len(after.path.poses) == 40, after.error_msg
 
 
 # --- cancels and timeouts leave no worker running ------------------------------------------------
@@ -293,6 +298,21 @@ def test_a_problem_sent_at_once_is_planned_and_cancelled_as_one_sent_by_plan():
     assert planned.status == PlanStatus.CONVERGED and len(planned.time) == 30
     assert cancelled.status == PlanStatus.CANCELLED, cancelled.message
     assert after.status == PlanStatus.CONVERGED and len(after.time) == 30
+
+
+def test_a_plan_sent_but_never_collected_does_not_answer_the_next_one():
+    # a caller that sends a problem and then fails before it reads the answer: the next plan
+    # must get its own answer (the stale process is replaced), not the stale one
+    small, other = (load_problem(parking_mapping(grid_points=n)) for n in (30, 40))
+    solver = SolverProcess()
+    try:
+        assert solver.plan(small, timeout=60.0).status == PlanStatus.CONVERGED  # ready now
+        assert solver.send_if_ready(small, timeout=60.0, snapshots=False) is not None
+        assert solver.send_if_ready(other, timeout=60.0, snapshots=False) is None  # one at a time
+        after = solver.plan(other, timeout=60.0)
+    finally:
+        solver.close()
+    assert after.status == PlanStatus.CONVERGED and len(after.time) == 40, after.message
 
 
 def _cpu_seconds(pid):
