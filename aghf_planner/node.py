@@ -234,6 +234,7 @@ class PlannerNode(Node):
         self._queue: deque[Job] = deque()
         self._running: Job | None = None
         self._admitted = 0  # queued, running, and goals accepted but not yet queued
+        self._accepted: dict[int, Any] = {}  # those goals (by id), each holding its place
         self._stopping = False
         self._cancelling: Future | None = None  # the node's own cancel of its goals, at shutdown
         self._process = SolverProcess(log=self.get_logger().info)
@@ -249,6 +250,7 @@ class PlannerNode(Node):
             self, PlanMotionAction, '~/plan_motion',
             execute_callback=self._on_execute,
             goal_callback=self._on_goal,
+            handle_accepted_callback=self._on_accepted,
             cancel_callback=self._on_cancel,
             callback_group=group,
             goal_service_qos_profile=REQUESTS,
@@ -324,14 +326,28 @@ class PlannerNode(Node):
         return await self._serve(request, type(response), None)
 
     def _on_goal(self, goal_request) -> GoalResponse:
-        # Only a look: the goal takes its place in _serve, as a call does (a goal rclpy never
-        # executes, its response lost, then holds none).
+        # A look; an accepted goal takes its place in _on_accepted, in the same step of the
+        # executor (no other callback runs in between), so a call that comes before its
+        # execute callback finds the node busy, not the goal. A goal whose response rclpy fails
+        # to send never gets there, and holds no place.
         if not self._has_room(self._settings().capacity):
             self.get_logger().warning(
                 f'goal for {echo(goal_request.system or "a defined system")!r} rejected: '
                 + ('the node is shutting down' if self._stopping else 'busy'))
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
+
+    def _on_accepted(self, goal_handle) -> None:
+        """Right after _on_goal accepted it: the goal takes its place, then executes."""
+        if self._admit(self._settings().capacity):
+            with self._lock:
+                self._accepted[id(goal_handle)] = goal_handle
+        try:
+            goal_handle.execute()
+        except BaseException:  # it will not execute: the place is free again
+            with self._lock:
+                self._release(self._accepted.pop(id(goal_handle), None) is not None)
+            raise
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
         """Accept; a goal still in the queue leaves it at once, answered CANCELLED (rclpy then
@@ -363,24 +379,30 @@ class PlannerNode(Node):
     async def _serve(self, request, answer_type: type, goal_handle):
         """Validate, queue and await the answer of one request or goal; never raises.
 
-        Each takes its place here (or is BUSY), once it is valid.
+        A call takes its place here (or is BUSY), once it is valid; a goal took its place
+        when it was accepted (:meth:`_on_accepted`), and gives it back if it is not queued.
         """
         t0 = time.monotonic()
         kind = 'goal' if goal_handle is not None else 'request'
+        with self._lock:  # a goal's place, taken when it was accepted
+            placed = self._accepted.pop(id(goal_handle), None) is not None
         try:
             settings = self._settings()
             job = Job(self._job(request, settings), settings, answer_type, goal_handle, t0)
         except ProblemError as exc:
             self.get_logger().warning(f'{kind} rejected: {exc}')
+            self._release(placed)
             return fill_error(answer_type(), exc, planning_time=time.monotonic() - t0)
         except Exception as exc:  # the last resort: log the trace, answer, stay up
             self.get_logger().error(f'{kind} failed unexpectedly:\n{traceback.format_exc()}')
+            self._release(placed)
             return fill_error(answer_type(), ErrorCode.SOLVER_FAILED, f'internal error: {exc}',
                               planning_time=time.monotonic() - t0)
         with self._lock:
             if goal_handle is not None and self._stopping:  # accepted just before the stop
+                self._release(placed)
                 return self._error(job, ErrorCode.CANCELLED, SHUTTING_DOWN)
-            if not self._admit(settings.capacity):
+            if not placed and not self._admit(settings.capacity):
                 return fill_error(answer_type(), ErrorCode.BUSY, self._busy_message(settings))
             if self._running is None and not self._queue and not (
                     goal_handle is not None and goal_handle.is_cancel_requested):
@@ -418,6 +440,12 @@ class PlannerNode(Node):
                 return False
             self._admitted += 1
             return True
+
+    def _release(self, placed: bool) -> None:
+        """Free a place taken but never given to a job (a goal answered before queueing)."""
+        if placed:
+            with self._lock:
+                self._admitted -= 1
 
     def _finish(self, job: Job, answer) -> bool:
         """Complete ``job`` with ``answer`` and free its place, unless it has its answer

@@ -210,6 +210,20 @@ def test_two_concurrent_clients_get_answers_busy_under_reject(client):
     _check_parking(next(a for a in answers if a.error_code == ErrorCode.NONE))
 
 
+def test_an_accepted_goal_keeps_its_place_against_a_call_that_comes_right_after(client):
+    # the goal takes its place when it is accepted, before its execute callback runs: the
+    # call sent at once after it is the one answered BUSY (or planned, once the goal is done)
+    for _ in range(8):
+        goal = client.action.send_goal_async(_goal(**MEDIUM_SOLVER))
+        call = client.service.call_async(parking_request(grid_points=30))
+        handle = client.result(goal, timeout=30)
+        assert handle.accepted
+        outcome = client.result(handle.get_result_async(), timeout=60)
+        answer = client.result(call, timeout=60)
+        assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.error_msg
+        assert answer.error_code in (ErrorCode.NONE, ErrorCode.BUSY), answer.error_msg
+
+
 def test_two_concurrent_clients_both_planned_under_queue(client):
     _set_parameter(client, 'busy_policy', 'queue')
     try:
