@@ -29,6 +29,8 @@ import threading
 import time
 import traceback
 from collections import deque
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
@@ -94,6 +96,10 @@ REQUEST_DEPTH = 1000
 LOG_ECHO = 120
 SHUTTING_DOWN = 'cancelled: the planner node is shutting down'
 NOT_STARTED = 'cancelled before planning began'
+
+
+class _Stopped(Exception):
+    """Raised in a callback whose request was still being checked when the node stopped."""
 
 LATCHED = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -273,6 +279,12 @@ class PlannerNode(Node):
                 OccupancyGrid, map_topic, self._on_map, LATCHED, callback_group=group)
         self._worker = threading.Thread(target=self._work, name='aghf_worker', daemon=True)
         self._worker.start()
+        # A request that defines its system is checked on a thread of its own: parsing the
+        # definition can take seconds (3.4 s for 90 kB within the default limits), and the
+        # executor's thread must stay free for cancels, BUSY answers and the stop.
+        self._checker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='aghf_check')
+        self._checker.submit(int).result()  # its thread starts now: the thread count is constant
+        self._checks: set[Future] = set()  # the checks in progress, which a stop ends
         self.get_logger().info(
             f'ready: service {self._service.service_name}, action '
             f'{self.resolve_topic_name("~/plan_motion")}'
@@ -388,7 +400,14 @@ class PlannerNode(Node):
             placed = self._accepted.pop(id(goal_handle), None) is not None
         try:
             settings = self._settings()
-            job = Job(self._job(request, settings), settings, answer_type, goal_handle, t0)
+
+            def check() -> Job:
+                return Job(self._job(request, settings), settings, answer_type, goal_handle, t0)
+            job = await self._off_thread(check) if request.system_definition else check()
+        except _Stopped:
+            self._release(placed)
+            return fill_error(answer_type(), ErrorCode.CANCELLED, SHUTTING_DOWN,
+                              planning_time=time.monotonic() - t0)
         except ProblemError as exc:
             self.get_logger().warning(f'{kind} rejected: {exc}')
             self._release(placed)
@@ -418,6 +437,34 @@ class PlannerNode(Node):
         answer = await job.done
         self.executor.create_task(self._announce, job, answer)  # runs once the answer is out
         return answer
+
+    async def _off_thread(self, fn: Callable[[], Any]) -> Any:
+        """``fn()`` on the checker thread, awaited: the executor's thread goes on meanwhile."""
+        done = Future()
+        with self._lock:
+            if self._stopping:
+                raise _Stopped()
+            self._checks.add(done)
+
+        def run() -> None:
+            try:
+                value, error = fn(), None
+            except Exception as exc:  # handed to the awaiting callback, which answers it
+                value, error = None, exc
+            with self._lock:
+                self._checks.discard(done)
+                if done.done():  # the node stopped meanwhile
+                    return
+                if error is None:
+                    done.set_result(value)
+                else:
+                    done.set_exception(error)
+            executor = self.executor
+            if executor is not None:
+                executor.wake()
+
+        self._checker.submit(run)
+        return await done
 
     def _announce(self, job: Job, answer) -> None:
         """After the answer was sent, on the executor's thread (it would share the GIL with
@@ -617,6 +664,10 @@ class PlannerNode(Node):
             jobs = [*self._queue, *([self._running] if self._running is not None else [])]
             self._queue.clear()
             self._lock.notify_all()
+            for done in self._checks:  # a check still running is not waited for
+                done.set_exception(_Stopped())
+            self._checks.clear()
+        self._checker.shutdown(wait=False, cancel_futures=True)
         # the node's own cancel first, so that a goal answered below finds it (_on_execute)
         if self._cancel_client.service_is_ready():
             self._cancelling = self._cancel_client.call_async(CancelGoal.Request())

@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 import rclpy
+import yaml
 
 import msg_adapters
 from aghf_interfaces.srv import PlanMotion as PlanMotionService
@@ -45,6 +46,26 @@ def parking_mapping(**solver):
 def parking_request(kind=PlanMotionService.Request, **solver):
     """The parallel-parking example as a service request (or action goal) by the adapters."""
     return msg_adapters.request_from_mapping(parking_mapping(**solver), kind)
+
+
+def big_definition_request(states: int, controls: int = 3, terms: int = 64):
+    """A valid system whose definition takes the node about a second to check: every entry a
+    balanced sum of ``terms`` products (balanced, to stay within the nesting limit)."""
+    names = [f'x{i}' for i in range(states)]
+
+    def entry(i, j):
+        items = [f'0.{(i * 7 + j * 3 + k) % 9 + 1}*{names[k % states]}'
+                 f'*{names[(k * 5 + i) % states]}' for k in range(terms)]
+        while len(items) > 1:
+            items = [f'({a}+{b})' for a, b in zip(items[::2], items[1::2], strict=True)]
+        return items[0]
+
+    definition = {'states': names, 'controls': [f'u{j}' for j in range(controls)],
+                  'drift': [entry(i, 0) for i in range(states)],
+                  'inputs': [[entry(i, j + 1) for j in range(controls)] for i in range(states)]}
+    return PlanMotionService.Request(
+        system_definition=yaml.safe_dump(definition, width=10**9), start=[0.0] * states,
+        goal=[0.1] + [0.0] * (states - 1), terminal_time=1.0, grid_points=30, timeout=0.5)
 
 
 # --- the node's resources (Linux /proc) ---------------------------------------------------------

@@ -19,6 +19,7 @@ from planner_harness import (
     MEDIUM_SOLVER,
     PARAMS_FILE,
     PlannerClient,
+    big_definition_request,
     parking_request,
     planner_fixtures,
 )
@@ -28,6 +29,7 @@ from scipy.integrate import solve_ivp
 
 from aghf_interfaces.action import PlanMotion as PlanMotionAction
 from aghf_interfaces.msg import ControlTrajectory
+from aghf_interfaces.srv import PlanMotion as PlanMotionService
 from aghf_planner.node import LATCHED, PARAMETERS
 from msg_adapters import ErrorCode, arrays_from_path, arrays_from_trajectory
 
@@ -222,6 +224,21 @@ def test_an_accepted_goal_keeps_its_place_against_a_call_that_comes_right_after(
         answer = client.result(call, timeout=60)
         assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.error_msg
         assert answer.error_code in (ErrorCode.NONE, ErrorCode.BUSY), answer.error_msg
+
+
+def test_a_definition_being_checked_does_not_hold_up_other_requests(client):
+    # checking a long definition runs off the executor's thread: a request sent after it is
+    # answered first. Both are refused: the long one for its start, known only once its
+    # definition is parsed (about a second), the empty one at once.
+    big_request = big_definition_request(MAX_STATES)
+    big_request.start = [0.0] * (MAX_STATES + 1)
+    big = client.service.call_async(big_request)
+    small = client.service.call_async(PlanMotionService.Request())
+    assert client.spin_until(lambda: big.done() or small.done(), 60)
+    assert small.done() and not big.done()
+    assert small.result().error_code == ErrorCode.INVALID_REQUEST
+    answer = client.result(big, timeout=60)
+    assert answer.error_code == ErrorCode.INVALID_REQUEST and 'start' in answer.error_msg
 
 
 def test_two_concurrent_clients_both_planned_under_queue(client):

@@ -15,6 +15,7 @@ from planner_harness import (
     PARAMS_FILE,
     PlannerClient,
     PlannerProcess,
+    big_definition_request,
     parking_mapping,
     parking_request,
     planner_fixtures,
@@ -107,6 +108,27 @@ def test_shutdown_mid_plan_answers_running_queued_and_waiting_cancelled(
     answer = waiting.result()
     assert answer.error_code == ErrorCode.CANCELLED and 'shutting down' in answer.error_msg
     assert 'Traceback' not in node.output()
+
+
+def test_shutdown_while_a_definition_is_checked_answers_it_cancelled_and_exits_promptly(
+        ros_env, rclpy_context, tmp_path):
+    node = PlannerProcess(ros_env, tmp_path / 'node.log', PARAMS_FILE)
+    client = PlannerClient()
+    try:
+        _started(node, client)
+        checked = client.service.call_async(big_definition_request(12, 4))  # ~2 s to check
+        client.spin_until(lambda: False, 0.3)  # the node is checking it now
+        assert not checked.done()
+        node.process.send_signal(signal.SIGINT)
+        seconds = _wait_exit(node)
+        assert client.spin_until(checked.done, 10), node.output()
+    finally:
+        client.destroy()
+        node.stop()
+    assert seconds < SHUTDOWN_WITHIN, f'{seconds:.3f} s to exit after SIGINT'
+    answer = checked.result()
+    assert answer.error_code == ErrorCode.CANCELLED and 'shutting down' in answer.error_msg
+    assert node.process.returncode == 0 and 'Traceback' not in node.output(), node.output()
 
 
 @pytest.mark.parametrize('signum', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
