@@ -69,6 +69,11 @@ class Tightened:
     why_stopped: str = ''
 
 
+Step = Tightened | str | tuple[str, Discretization, np.ndarray]
+"""What comes after a stage: the outcome, 'substeps' (extract again), or the next stage's kind
+and problem."""
+
+
 def endpoint_error(ex: Extraction, goal: np.ndarray, held: np.ndarray) -> float:
     """The largest miss of the integrated path's end on the fixed goal components."""
     return float(np.max(np.abs(ex.states[-1] - goal)[held], initial=0.0))
@@ -117,18 +122,27 @@ class _Tightening:
     last_defect: float = np.inf
     substeps: int = 1
 
-    def accurate(self, disc: Discretization, ex: Extraction) -> bool:
-        """Whether the integrated path's RK4 is converged: its end moves by less than a quarter
-        of the tolerance with twice the substeps. If not, the substeps double (the next
-        extraction uses them) and False."""
+    def after_met(self, disc: Discretization, X: np.ndarray, ex: Extraction, err: float,
+                  met: Tightened | None = None) -> Step:
+        """A path that meets the tolerance: the outcome (``met``, or one made here) if its RK4
+        is converged, i.e. its end moves by less than a quarter of the tolerance with twice
+        the substeps. Else 'substeps' (they double: the next extraction uses them), or, at
+        :data:`MAX_SUBSTEPS`, a finer grid (its shorter intervals are what RK4 still needs);
+        past the grid-point limit, a failure: a path not resolved is not the true dynamics'."""
         finer = drive(disc.model, ex.states[0], ex.time, ex.controls, 2 * self.substeps)
         moved = float(np.max(np.abs(finer[-1] - ex.states[-1]), initial=0.0))
         if moved <= 0.25 * self.settings.tolerance:
-            return True
-        if self.substeps >= MAX_SUBSTEPS:
-            return True  # the finest the path gets; its error is then within the next check's
-        self.substeps *= 2
-        return False
+            return met if met is not None else self.done(disc, X, ex, err, True)
+        if self.substeps < MAX_SUBSTEPS:
+            self.substeps *= 2
+            return 'substeps'
+        if disc.N >= self.settings.max_grid_points:
+            return self.done(disc, X, ex, max(err, moved), False, why_stopped=(
+                f'the grid-point limit ({self.settings.max_grid_points}), on which the '
+                f'integrated path is not resolved: with twice its {MAX_SUBSTEPS} RK4 substeps '
+                f'its end moves by {moved:.3g}'))
+        N = min(2 * (disc.N - 1) + 1, self.settings.max_grid_points)
+        return ('grid', *refine_grid(disc, X, N, self.fixed_mask))
 
     def record(self, kind: str, disc: Discretization, X: np.ndarray, err: float,
                defect: float, its: int, t0: float) -> None:
@@ -202,22 +216,24 @@ def tighten(
             # bound's weight first (constraints.KeepClear), then tightens again.
             return run.done(disc, X, ex, err, False,
                             why_stopped='the control bounds, which clip the controls')
+        t0 = time.monotonic()
         if err <= settings.tolerance:
-            if run.accurate(disc, ex):
-                return run.done(disc, X, ex, err, True)
-            kind, its, t0 = 'substeps', 0, time.monotonic()
-            continue
-        if len(run.stages) > settings.max_stages:
+            step = run.after_met(disc, X, ex, err)
+        elif len(run.stages) > settings.max_stages:
             return run.done(disc, X, ex, err, False,
                             why_stopped=f'the stage limit ({settings.max_stages})')
-        check()
-        t0 = time.monotonic()
-        step = run.next_stage(disc, X, ex, err, defect)
+        else:
+            check()
+            step = run.next_stage(disc, X, ex, err, defect)
+            if isinstance(step, Tightened) and step.met:
+                step = run.after_met(step.disc, step.curve, step.extraction, step.endpoint_error,
+                                     step)
+        if step == 'substeps':
+            kind, its = 'substeps', 0
+            continue
         if isinstance(step, Tightened):
-            if step.met and not run.accurate(disc, step.extraction):
-                kind, its, t0 = 'substeps', 0, time.monotonic()
-                continue
             return step
+        check()
         kind, new_disc, new_X = step
         new_X, its, converged = resolve(new_disc, new_X)
         if not converged:
@@ -247,7 +263,8 @@ def _enforce_next(disc: Discretization, X: np.ndarray, ex: Extraction, goal: np.
 
 MAX_SUBSTEPS = 16
 """The integrated path's RK4 takes up to this many substeps per interval, doubled while its end
-moves by more than a quarter of the tolerance (the path must be the true dynamics' to that)."""
+moves by more than a quarter of the tolerance (the path must be the true dynamics' to that);
+past it, the grid is refined instead."""
 SHOOTING_ITERATIONS = 4
 SHOOTING_HALVINGS = 6
 SHOOTING_STEP = 1e-6

@@ -319,3 +319,39 @@ def test_a_dense_input_column_plans_through_the_numeric_inverse(system, dynamics
     assert r.success and r.status is ap.PlanStatus.CONVERGED, r.message
     states = integrate_controls(r, dynamics)
     assert np.linalg.norm(states[-1] - goal) <= 2 * r.settings['tolerance']
+
+
+
+def _oscillator(x, u):
+    return [40.0 * x[1], -40.0 * x[0] + u[0]]
+
+
+def _kinked(x, u):
+    return [np.sqrt(1 + x[1] ** 2) * np.cos(x[0]) + np.exp(-x[0] ** 2) * u[0],
+            abs(x[0]) - min(x[0], x[1]) + max(0.0, x[1]) + u[0]]
+
+
+OSCILLATOR = {'system': {'name': 'osc', 'states': ['x', 'y'], 'controls': ['u'],
+                         'parameters': {'W': 40}, 'drift': ['W*y', '-W*x'],
+                         'inputs': [['0'], ['1']]},
+              'start': [1, 0], 'goal': [0.5, 0], 'terminal_time': 1}
+KINKED = {'system': {'name': 'kinked', 'states': ['x', 'y'], 'controls': ['u'],
+                     'drift': ['sqrt(1 + y**2)*cos(x)', 'abs(x) - min(x, y) + max(0, y)'],
+                     'inputs': [['exp(-x**2)'], ['1']]},
+          'start': [0, 0], 'goal': [0.5, 0.5], 'terminal_time': 2}
+
+
+@pytest.mark.parametrize('mapping, solver, dynamics', [
+    (OSCILLATOR, {'grid_points': 3}, _oscillator),
+    (OSCILLATOR, {'grid_points': 4}, _oscillator),
+    (KINKED, {'tolerance': 1e-8}, _kinked),
+], ids=['oscillator on 3 points', 'oscillator on 4 points', 'kinked drift at 1e-8'])
+def test_a_converged_plan_meets_the_tolerance_on_the_true_dynamics(mapping, solver, dynamics):
+    # a path whose RK4 is not resolved at the most substeps gets a finer grid, or the plan
+    # says it missed: CONVERGED means the true dynamics meet the tolerance
+    r = ap.plan({**mapping, 'solver': solver})
+    if r.success:
+        end = integrate_controls(r, dynamics)[-1]
+        assert np.max(np.abs(end - mapping['goal'])) <= solver.get('tolerance', 1e-3), r.message
+    else:
+        assert r.status is ap.PlanStatus.ENDPOINT_MISSED, r.message
