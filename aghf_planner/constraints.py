@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ProblemError
-from .extraction import Extraction, midpoint_controls
+from .extraction import Extraction, dense_path, midpoint_controls
 from .flow import Discretization
 from .model import FlowModel
 from .obstacles import (
@@ -94,7 +94,7 @@ class KeepClear:
         field = self.field
         if field is None or problem.initial_curve is not None:
             return X0
-        if self.keeps_clear(field.minimum(X0)):
+        if self.keeps_clear(float(np.min(field.along(X0), initial=np.inf))):  # between nodes too
             return X0
         pose = field.pose(X0)
         polyline = route(field, pose[0], pose[-1], self.required)
@@ -150,8 +150,10 @@ class KeepClear:
         """What the answer tells: clearance and distance along the integrated path, bounds."""
         out: dict[str, Any] = {}
         if self.field is not None:
-            out['clearance'] = finite_or_none(self.field.minimum(ex.states))
-            out['min_distance'] = finite_or_none(self.field.distance(ex.states))
+            along = self.field.along(dense_path(disc.model, ex))
+            out['clearance'] = finite_or_none(float(np.min(along, initial=np.inf)))
+            out['min_distance'] = finite_or_none(float(np.min(along + self.field.all_margins,
+                                                              initial=np.inf)))
         if self.bounds is not None:
             out['control_bound_violation'] = bound_violation(self.bounds,
                                                              midpoint_controls(disc, X))

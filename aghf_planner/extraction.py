@@ -119,6 +119,28 @@ def drive(model, x0: np.ndarray, time: np.ndarray, inputs: np.ndarray, substeps:
         return _finite(kernel.path(slip, x0, time, inputs, substeps), time)
 
 
+DENSE_SAMPLES = 8
+"""Samples per interval of the path that obstacles' clearance is measured along."""
+
+
+def dense_path(model, ex: Extraction, samples: int = DENSE_SAMPLES) -> np.ndarray:
+    """The integrated path at ``samples`` points per interval, through its nodal states (the
+    controls linear in between, one RK4 step per sample): between two nodes a path can cross a
+    small obstacle that neither node is near."""
+    t = ex.time
+    if len(t) < 2:
+        return ex.states
+    fractions = np.arange(samples) / samples
+    dense_t = np.append((t[:-1, None] + fractions[None] * np.diff(t)[:, None]).ravel(), t[-1])
+    inputs = np.column_stack([np.interp(dense_t, t, u) for u in ex.controls.T])
+    try:
+        dense = drive(model, ex.states[0], dense_t, inputs.reshape(len(dense_t), -1))
+    except PathDiverged:
+        return ex.states
+    dense[::samples] = ex.states
+    return dense
+
+
 def integrate_path(dynamics, x0: np.ndarray, time: np.ndarray, controls: np.ndarray,
                    substeps: int = 1) -> np.ndarray:
     """Integrate ``xdot = f(x, u(t))`` with ``u`` linear between nodes, RK4, at the nodes.

@@ -422,6 +422,22 @@ class Clearance:
             return math.inf
         return float(np.min(self.of_states(states)))
 
+    def along(self, states: np.ndarray) -> np.ndarray:
+        """Each obstacle's least clearance (K,) along the polyline through states (N, n): a
+        disc's at the closest point of every segment, not only at the vertices (a path between
+        two samples can cross a small disc); the grid's at the vertices."""
+        p = self.pose(states)
+        values = [self.derivatives(p)[0].min(axis=0)] if len(p) else []
+        if len(p) > 1 and len(self.radii):
+            a, ab = p[:-1, None, :], (p[1:] - p[:-1])[:, None, :] * self.mask[None]
+            ac = (self.centers[None] - a) * self.mask[None]
+            length2 = np.sum(ab**2, axis=2)
+            t = np.clip(np.sum(ac * ab, axis=2) / np.where(length2 > 0, length2, 1.0), 0, 1)
+            gap = np.sqrt(np.sum((ac - t[..., None] * ab) ** 2, axis=2))
+            values.append(np.concatenate([(gap - self.radii - self.margins).min(axis=0),
+                                          np.full(len(self.fields), np.inf)]))
+        return np.min(values, axis=0) if values else np.full(self.count, np.inf)
+
     @property
     def all_margins(self) -> np.ndarray:
         """The margin of every obstacle, (K,): the discs', then the grid's inflation."""

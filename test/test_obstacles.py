@@ -428,3 +428,36 @@ def test_action_with_penalties_has_the_gradient_and_hessian_of_finite_difference
         assert fd == pytest.approx(g.ravel()[k], rel=1e-5, abs=1e-5)
         fd_row = (disc.gradient(up) - disc.gradient(down)).ravel() / (2 * e)
         np.testing.assert_allclose(fd_row, H[:, k], rtol=1e-5, atol=1e-4 * np.max(np.abs(H)))
+
+
+@pytest.mark.parametrize('a, b, expected', [
+    ((0.0, 0.0), (2.0, 0.0), -0.02),            # through the centre, both ends far outside
+    ((0.0, 0.01), (2.0, 0.01), 0.01 - 0.02),    # a chord
+    ((0.0, 0.5), (2.0, 0.5), 0.5 - 0.02),       # clear: the closest point mid-segment
+    ((0.0, 0.0), (0.5, 0.0), 0.25 - 0.02),      # clear: the closest point an end
+])
+def test_the_clearance_along_a_path_sees_a_disc_between_two_samples(a, b, expected):
+    field = Clearance(Obstacles(discs=(Disc((0.75, 0.0), 0.02, 0.0),)), (0, 1))
+    states = np.array([a, b])
+    assert field.along(states)[0] == pytest.approx(expected, abs=1e-12)
+    assert field.minimum(states) >= expected  # the vertices alone may miss it
+
+
+def test_a_path_through_a_small_disc_between_its_nodes_is_never_converged():
+    # a review's case: the straight line at zero control passes the centre of a disc of radius
+    # 0.02 between two of its 12 nodes; measured at the nodes, it was CONVERGED
+    result = ap.plan({
+        'system': {'name': 'xy', 'states': ['x', 'y', 'vx', 'vy'], 'controls': ['ax', 'ay'],
+                   'drift': ['vx', 'vy', '0', '0'],
+                   'inputs': [['0', '0'], ['0', '0'], ['1', '0'], ['0', '1']]},
+        'start': [0, 0, 1, 0], 'goal': [2, 0, 1, 0], 'terminal_time': 2,
+        'solver': {'grid_points': 12},
+        'obstacles': [{'center': [0.75, 0.0], 'radius': 0.02, 'margin': 0.0}]})
+    field = Clearance(Obstacles(discs=(Disc((0.75, 0.0), 0.02, 0.0),)), (0, 1))
+    fine = np.linspace(result.time[0], result.time[-1], 2001)
+    path = np.column_stack([np.interp(fine, result.time, result.states[:, i]) for i in (0, 1)])
+    if result.success:
+        assert field.minimum(path) >= 0, result.message
+    else:
+        assert result.status is ap.PlanStatus.ENDPOINT_MISSED, result.message
+        assert result.stats['clearance'] < 0 and 'obstacle' in result.message
