@@ -278,6 +278,14 @@ class _Run:
         check_invertible(model, X0, grid, 'initial')
         disc = Discretization(model, grid, fixed_mask(problem, model, len(grid)),
                               settings.penalty, self.terms())
+        with np.errstate(all='ignore'):
+            finite = bool(np.isfinite(disc.action(X0)))
+        if not finite:  # no flow can start from it (scipy's would step on with NaN for ever)
+            raise _Stopped(PlanStatus.DIVERGED, (
+                'the action is not finite on the initial curve: a value outside the domain of '
+                'the dynamics along it (a negative base to a fractional power, say), or numbers '
+                'past the range of doubles (a goal or terminal_time near 1e308 or 1e-308); try '
+                'an initial_curve that stays in the domain, or another goal or terminal_time'))
         if 3 <= settings.coarse_grid_points < len(grid):
             fast = self.coarse_to_fine(problem, disc, X0)
             if fast is not None:

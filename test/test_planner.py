@@ -355,3 +355,17 @@ def test_a_converged_plan_meets_the_tolerance_on_the_true_dynamics(mapping, solv
         assert np.max(np.abs(end - mapping['goal'])) <= solver.get('tolerance', 1e-3), r.message
     else:
         assert r.status is ap.PlanStatus.ENDPOINT_MISSED, r.message
+
+
+@pytest.mark.parametrize('mapping', [
+    {'system': 'unicycle', 'start': [0, 0, 0], 'goal': [0, 1, 1e308], 'terminal_time': 2},
+    {'system': 'double_integrator', 'start': [0, 0], 'goal': [1, 0], 'terminal_time': 5e-324},
+    {'system': {'name': 'cube_root', 'states': ['x', 'y'], 'controls': ['u'],
+                'drift': ['y**(1/3)', '0'], 'inputs': [['0'], ['1']]},
+     'start': [0, -0.5], 'goal': [0.5, 0.5], 'terminal_time': 2},
+], ids=['goal near the double range', 'the smallest terminal time', 'NaN on the line'])
+def test_an_initial_curve_whose_action_is_not_finite_is_diverged_at_once(mapping):
+    # before, scipy's flow stepped on with a NaN action until the time limit (none: for ever)
+    r = ap.plan(mapping, timeout=60.0)
+    assert r.status is ap.PlanStatus.DIVERGED, r.message
+    assert 'not finite on the initial curve' in r.message
