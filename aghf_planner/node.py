@@ -216,6 +216,7 @@ class Job:
     t0: float
     done: Future = field(default_factory=Future)
     summary: str = ''  # the log line of its outcome, once planned
+    summarised: Any = None  # the answer that line describes (the worker's)
     sent: Sent | None = None  # sent to the solver process at admission (it found it idle)
 
     @property
@@ -469,8 +470,12 @@ class PlannerNode(Node):
     def _announce(self, job: Job, answer) -> None:
         """After the answer was sent, on the executor's thread (it would share the GIL with
         the worker otherwise): the outcome's log line, and a successful plan on the topics."""
-        if job.summary:
+        if job.summary and job.summarised is answer:
             self.get_logger().info(job.summary)
+        elif answer.error_code != ErrorCode.NONE:  # answered otherwise (a stop, a cancel)
+            self.get_logger().info(
+                f'{"goal" if job.goal is not None else "request"} {job.plan.problem.system.name}: '
+                f'{error_name(answer.error_code)}: {answer.error_msg}')
         if answer.error_code == ErrorCode.NONE:
             self._path_pub.publish(answer.path)
             self._trajectory_pub.publish(answer.controls)
@@ -561,6 +566,7 @@ class PlannerNode(Node):
             f'endpoint error = {result.endpoint_error:.3g}, {result.solve_seconds:.3f} s)'
             + (f': {answer.error_msg}' if answer.error_msg else '')
         )
+        job.summarised = answer
         return answer
 
     def _solve(self, job: Job) -> tuple[PlanResult, str, list[str]]:

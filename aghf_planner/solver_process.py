@@ -202,7 +202,7 @@ class SolverProcess:
             return None
         try:
             self._send(problem, timeout, snapshots)
-        except (EOFError, OSError):  # it died just now: plan() starts another
+        except (EOFError, OSError):  # it is dying: plan() restarts it, or says it died
             return None
         return Sent(t0, t0 + timeout)
 
