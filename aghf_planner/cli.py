@@ -21,6 +21,7 @@ import numpy as np
 
 from .console import ArgumentParser, UsageError, console_main
 from .errors import ProblemError
+from .limits import Limits
 from .planner import plan
 from .problem import EXAMPLES, Problem, load_problem
 from .result import PlanResult, Snapshot
@@ -67,6 +68,9 @@ def _sweep_spec(text: str) -> np.ndarray:
         raise UsageError(f'--sweep-terminal-time: expected T1:T2:K, got {text!r}') from None
     if not (0 < t1 < t2 and np.isfinite(t2) and 2 <= k <= 200):
         raise UsageError('--sweep-terminal-time: need 0 < T1 < T2 and 2 <= K <= 200')
+    highest = Limits().max_terminal_time
+    if t2 > highest:  # as a problem file's terminal_time
+        raise UsageError(f'--sweep-terminal-time: T2 = {t2:g} is over the limit {highest:g} s')
     return np.linspace(t1, t2, k)
 
 
@@ -114,6 +118,10 @@ def run(argv: Sequence[str] | None = None) -> int:
         for point in points:
             print(f'T = {point.terminal_time:.4g}  E = {point.energy:.6g}  endpoint error = '
                   f'{point.endpoint_error:.3g}  {"ok" if point.success else "failed"}')
+    if points and not any(point.success for point in points):
+        print(f'every point of the energy sweep failed; the first: {points[0].message}',
+              file=sys.stderr)
+        return 1
     return 0 if result.success else 1
 
 

@@ -115,8 +115,16 @@ def test_malicious_expression_runs_no_code(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ['evil.yaml']
 
 
-def test_usage_errors_are_one_line():
-    r = run('--example', 'parallel_parking', '--sweep-terminal-time', 'x')
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+@pytest.mark.parametrize('spec', ['x', '1:1e300:3', '2:1:3', '1:2:1'])
+def test_usage_errors_are_one_line(spec):
+    r = run('--example', 'parallel_parking', '--sweep-terminal-time', spec)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = run()
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_sweep_whose_every_point_fails_exits_one_saying_so(tmp_path):
+    # T from 1e-320 on: every fixed-T plan is refused (the action is not finite)
+    r = run('--example', 'parallel_parking', '--sweep-terminal-time', '1e-320:2e-320:2')
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert 'every point of the energy sweep failed' in r.stderr
