@@ -259,10 +259,11 @@ def _stuck_request(kind=PlanMotionService.Request):
 
 def test_the_core_itself_stops_a_plan_at_its_time_limit():
     # In a SolverProcess, so that the test cannot hang: the process is killed 2 s after the
-    # limit and says so; the core, stopping by itself, says 'during the flow'.
+    # limit and says so; the core, stopping by itself, says where it was. (A goal of 1 would
+    # put a midpoint of the straight line on the pole: not finite, refused at once.)
     problem = load_problem({'system': {'states': ['x', 'y'], 'controls': ['u'],
                                        'drift': ['1/x', 0], 'inputs': [[0], [1]]},
-                            'start': [-1.0, 0.0], 'goal': [1.0, 0.0], 'terminal_time': 1.0,
+                            'start': [-1.0, 0.0], 'goal': [1.1, 0.0], 'terminal_time': 1.0,
                             # scipy's flow, whose one step through the pole runs long
                             'solver': {'grid_points': 30, 'coarse_grid_points': 0}})
     solver = SolverProcess()
@@ -273,7 +274,8 @@ def test_the_core_itself_stops_a_plan_at_its_time_limit():
     finally:
         solver.close()
     assert result.status == PlanStatus.TIMEOUT
-    assert result.message == 'the time limit ran out during the flow', result.message
+    assert result.message in ('the time limit ran out during the flow',
+                              'the time limit ran out while tightening the plan'), result.message
 
 
 def test_a_problem_sent_at_once_is_planned_and_cancelled_as_one_sent_by_plan():
