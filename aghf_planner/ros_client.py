@@ -376,8 +376,10 @@ class PlannerClient:
     def wait_until_ready(self, timeout: float = 10.0, *, action: bool = True,
                          service: bool = True, settle: float = DISCOVERY_SETTLE) -> bool:
         """True once the node's service and action (those asked for) are discovered, and, the
-        first time (again after the node was gone), ``settle`` s more within ``timeout``
-        (:data:`DISCOVERY_SETTLE`: discovery both ways)."""
+        first time (again after the node was gone), ``settle`` s more (:data:`DISCOVERY_SETTLE`:
+        discovery both ways), even past ``timeout``: cut short, a request found the node not
+        yet matched to this client's answer reader, and rclpy dropped its answer ('failed to
+        send response (timeout)')."""
         deadline = time.monotonic() + timeout
         while True:
             ok = ((not service or self.service.service_is_ready())
@@ -385,7 +387,7 @@ class PlannerClient:
             if ok:
                 if not self._settled:  # within the timeout
                     self._settled = True
-                    self.spin_for(min(settle, max(deadline - time.monotonic(), 0.0)))
+                    self.spin_for(settle)
                 return True
             self._settled = False  # gone (or not yet there): settle again once it is back
             if time.monotonic() >= deadline:

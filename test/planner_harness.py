@@ -28,6 +28,7 @@ SERVICE = f'{PLANNER}/plan'
 ACTION = f'{PLANNER}/plan_motion'
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 DISCOVERY_SETTLE = 0.5
+ANSWER_WAIT = 300.0
 
 # About 12 s of planning on an idle machine (penalty 1e6 on 1000 points: the coarse attempt does
 # not settle and the flow does at s ~ 1.1), so that a test can cancel, time out or kill it
@@ -182,6 +183,12 @@ class PlannerClient(ros_client.PlannerClient):
             assert planner.alive(), f'the node exited:\n{planner.output()}'
             assert time.monotonic() < deadline, (
                 f'the planner was not discovered in {timeout:g} s:\n{planner.output()}')
+
+    def plan(self, problem, *, wait: float | None = None, **kwargs):
+        """The package client's plan, waiting at most ANSWER_WAIT s by default (the package
+        waits for ever with the node's default timeout): a lost answer fails a test, never
+        hangs it."""
+        return super().plan(problem, wait=ANSWER_WAIT if wait is None else wait, **kwargs)
 
     def spin_until(self, condition, timeout: float) -> bool:
         """Spin until ``condition()`` holds; False if ``timeout`` seconds pass first."""

@@ -168,6 +168,24 @@ def test_the_client_lets_discovery_settle_once_before_its_first_request(
         node.stop()
 
 
+def test_the_settle_is_not_cut_short_by_a_short_timeout(ros_env, rclpy_context, tmp_path):
+    # once discovered, the first wait settles in full even past its own timeout: cut short, a
+    # first request could find the node not yet matched to the client's answer reader, and
+    # its answer was dropped ('failed to send response (timeout)'; a hung test in CI)
+    node = PlannerProcess(ros_env, tmp_path / 'node.log', PARAMS_FILE)
+    client = PlannerClient()
+    try:
+        assert client.spin_until(
+            lambda: client.service.service_is_ready() and client.action.server_is_ready(), 30)
+        t0 = time.monotonic()
+        assert client.wait_until_ready(0.01, settle=0.4), node.output()
+        assert time.monotonic() - t0 >= 0.4
+        assert client.plan(parking_mapping()).success
+    finally:
+        client.destroy()
+        node.stop()
+
+
 def test_a_request_while_the_solver_process_starts_waits_only_its_own_timeout(
         ros_env, rclpy_context, tmp_path):
     # With the model cache off the solver process derives every built-in model (seconds)
