@@ -220,6 +220,11 @@ class Job:
     sent: Sent | None = None  # sent to the solver process at admission (it found it idle)
 
     @property
+    def kind(self) -> str:
+        """How log lines name it."""
+        return 'goal' if self.goal is not None else 'request'
+
+    @property
     def wants_snapshots(self) -> bool:
         """Whether the solver process streams the flow's snapshots: a goal's feedback, a
         recording."""
@@ -474,7 +479,7 @@ class PlannerNode(Node):
             self.get_logger().info(job.summary)
         elif answer.error_code != ErrorCode.NONE:  # answered otherwise (a stop, a cancel)
             self.get_logger().info(
-                f'{"goal" if job.goal is not None else "request"} {job.plan.problem.system.name}: '
+                f'{job.kind} {job.plan.problem.system.name}: '
                 f'{error_name(answer.error_code)}: {answer.error_msg}')
         if answer.error_code == ErrorCode.NONE:
             self._path_pub.publish(answer.path)
@@ -560,7 +565,7 @@ class PlannerNode(Node):
             recording=recording,
         )
         job.summary = (
-            f'{"goal" if job.goal is not None else "request"} {job.plan.problem.system.name}: '
+            f'{job.kind} {job.plan.problem.system.name}: '
             f'{error_name(answer.error_code)} '
             f'(T = {result.terminal_time:.4g}, E = {result.energy:.4g}, '
             f'endpoint error = {result.endpoint_error:.3g}, {result.solve_seconds:.3f} s)'

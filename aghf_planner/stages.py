@@ -136,12 +136,12 @@ class _Tightening:
         if self.substeps < MAX_SUBSTEPS:
             self.substeps *= 2
             return 'substeps'
-        if disc.N >= self.settings.max_grid_points:
+        N = _finer(disc.N, moved, self.settings)  # the grid stage's rule, for the path's miss
+        if N is None:
             return self.done(disc, X, ex, max(err, moved), False, why_stopped=(
                 f'the grid-point limit ({self.settings.max_grid_points}), on which the '
                 f'integrated path is not resolved: with twice its {MAX_SUBSTEPS} RK4 substeps '
                 f'its end moves by {moved:.3g}'))
-        N = min(2 * (disc.N - 1) + 1, self.settings.max_grid_points)
         return ('grid', *refine_grid(disc, X, N, self.fixed_mask))
 
     def record(self, kind: str, disc: Discretization, X: np.ndarray, err: float,
